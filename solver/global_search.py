@@ -11,7 +11,7 @@ Pipeline (one frame):
    residual would have to beat a smaller size by more than the penalty) is cut off
    early and marked ``excluded``. With ``solver="scip"`` the same problem goes to the
    mixed-integer formulation of :mod:`solver.miqp` instead (an independent check).
-3. The competitive sizes are polished off the grid and re-linearized (:func:`polish`),
+3. The competitive sizes are polished off the grid and re-linearized (:func:`solver.polish.polish`),
    and the count is chosen on the polished residuals by :func:`choose_count` (the
    scan-corrected χ² rule shared with ``convex`` and ``paper``).
 4. The chosen support's forces, covariance and intervals come from
@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,9 +55,9 @@ from solver.exact_supports import LocalGram
 from solver.grid import candidate_grid
 from solver.grid_design import build_grid_system
 from solver.model import RodModel
+from solver.polish import polish
 from solver.problem import Problem, Result
 from solver.support_fit import fit_support
-from solver.support_qp import constrained_batch
 from solver.support_search import SizeOutcome, enumerate_bounds, search_size
 
 MAX_FORCES = 3
@@ -72,106 +71,6 @@ POLISH_BAND = 0.5
 plausible model's residual by at most ~3 σ² on the benchmark frames, so a size whose
 grid score trails the best by more than τ/2 cannot win and is neither polished nor,
 when the search can prove it early, searched to the end (its cutoff)."""
-
-
-# -- polish off the grid, re-linearize --------------------------------------------------
-@dataclass
-class _Point:
-    """Constrained fit at positions s (K,) on one linearization."""
-
-    s: np.ndarray
-    rss: float
-    x: np.ndarray
-    face: np.ndarray
-    A: np.ndarray
-    off: np.ndarray
-    Ar: np.ndarray
-    yr: np.ndarray
-
-
-def _evaluate(model: RodModel, lin, s: np.ndarray, cs: ConstraintSet) -> _Point:
-    A = model.design(lin, s)
-    off = model.offset(lin)
-    Ar = model.project(A)
-    yr = model.project(model.y - off)
-    sol = constrained_batch((Ar.T @ Ar)[None], (Ar.T @ yr)[None],
-                            model.tangents_at(lin, s)[None], cs.friction, cs.sliding)
-    return _Point(s, float(yr @ yr + 2.0 * sol.value[0]), sol.x[0], sol.face[0], A, off, Ar, yr)
-
-
-@dataclass
-class Polished:
-    """A support moved off the grid and re-linearized: positions (K,) mm, the final
-    linearization and its constrained residual (mm²)."""
-
-    s_mm: np.ndarray
-    lin: object
-    rss: float
-
-
-def polish(
-    model: RodModel, s_mm: np.ndarray, cs: ConstraintSet, iterations: int = 10,
-    step_mm: float = 1.0, lin=None,
-) -> Polished:
-    """Move a grid support off the grid and re-linearize it (fixed point).
-
-    Each pass, on the current shape: solve the constrained forces exactly, take a
-    Gauss–Newton step on the positions with the forces free to move on the optimum's
-    face of the friction set (``[A U, ∂p/∂s] [Δz; Δs] ≈ r``), limited to ``step_mm``,
-    inside the range and the spacing, halved until the residual drops; then
-    re-linearize on the fitted shape. Stops when the positions and forces settle.
-    """
-    s = np.sort(np.asarray(s_mm, dtype=float))
-    K, d = len(s), model.dim
-    lin = lin or model.first_linearization()
-    if K == 0:
-        return Polished(s, lin, float(model.project(model.y - model.offset(lin)) @
-                                      model.project(model.y - model.offset(lin))))
-    lo, hi, gap = cs.search_range.lo_mm, cs.search_range.hi_mm, cs.spacing.min_spacing_mm
-
-    def feasible(step: np.ndarray) -> np.ndarray:
-        step = step.copy()
-        for _ in range(K):  # contacts pressed together by the spacing move as one
-            tight = np.flatnonzero(np.diff(s + step) < gap - 1e-9)
-            if len(tight) == 0:
-                break
-            for k in tight:
-                step[k] = step[k + 1] = 0.5 * (step[k] + step[k + 1])
-        s_new = np.clip(s + step, lo, hi)
-        if K > 1 and np.min(np.diff(s_new)) < gap - 1e-9:
-            s_new = s + step * _spacing_fraction(s, step, gap)
-        return s_new
-
-    cur = _evaluate(model, lin, s, cs)
-    for _ in range(iterations):
-        J = model.project(model.position_jacobian_s(lin, s, cur.x.reshape(K, d)))
-        U = cur.Ar @ cur.face
-        step = np.linalg.lstsq(np.hstack([U, J]), cur.yr - cur.Ar @ cur.x, rcond=None)[0]
-        step = np.clip(step[U.shape[1]:], -step_mm, step_mm)
-        lin = model.relinearize(model.predict(cur.A, cur.x, cur.off))
-        nxt = _evaluate(model, lin, feasible(step), cs)
-        # A step that loses (beyond what the re-linearization itself changes) is halved,
-        # then dropped.
-        for t in (0.5, 0.0):
-            if nxt.rss <= cur.rss * (1 + 1e-4):
-                break
-            nxt = _evaluate(model, lin, feasible(t * step), cs)
-        moved = float(np.max(np.abs(nxt.s - s)))
-        settled = float(np.max(np.abs(nxt.x - cur.x)))
-        s, cur = nxt.s, nxt
-        if moved < 0.01 and settled < 0.05:
-            break
-    return Polished(s, lin, cur.rss)
-
-
-def _spacing_fraction(s: np.ndarray, step: np.ndarray, gap: float) -> float:
-    """Largest t in [0, 1] keeping ``s + t step`` at least ``gap`` apart (s sorted, feasible)."""
-    t = 1.0
-    ds, dstep = np.diff(s), np.diff(step)
-    for a, b in zip(ds, dstep, strict=True):
-        if b < 0:
-            t = min(t, max((a - gap) / -b, 0.0))
-    return t
 
 
 # -- the method -------------------------------------------------------------------------

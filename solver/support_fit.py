@@ -300,7 +300,8 @@ def fit_support(
             break
         change = np.inf if x_prev is None else float(np.max(np.abs(qp.x - x_prev), initial=0.0))
         converged = change < tol_mN + 1e-6 * float(np.max(np.abs(qp.x), initial=0.0))
-        if converged or it == iterations:
+        # (On the first pass the sides were just enumerated: nothing to re-check.)
+        if (converged or it == iterations) and pattern is not None:
             full = constrained_forces(H, g, tangents, friction, sliding, guess)
             if full is not None and full.objective < qp.objective - 1e-12:
                 qp, converged = full, False

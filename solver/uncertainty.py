@@ -24,60 +24,125 @@ import itertools
 import numpy as np
 
 CHI2_1_95 = 3.841458820694124
+# Active rows whose angles have a squared sine below this are dependent: the point they
+# define is reached by a smaller active set, and solving for it only amplifies rounding.
+DEPENDENT_SIN2 = 1e-16
 
 
-def _extreme(S, x0, r2, c, N, b):
-    """argmax cᵀx over {(x−x0)ᵀS(x−x0) ≤ r², N x = b}; None if empty."""
-    if len(N) == 0:
-        Sc = np.linalg.solve(S, c)
-        q = c @ Sc
-        return x0 + np.sqrt(r2 / q) * Sc if q > 0 else x0
-    m, d = N.shape
-    # Null space and a particular solution from one QR of Nᵀ (d ≤ 3, m ≤ d).
-    Qf, R = np.linalg.qr(N.T, mode="complete")
-    diag = np.abs(np.diag(R[:m]))
-    if m > d or diag.min() <= 1e-12 * max(diag.max(), 1e-300):
-        return None  # dependent rows: the same point is reached by a smaller active set
-    xp = Qf[:, :m] @ np.linalg.solve(R[:m].T, b)
-    Z = Qf[:, m:]
-    e = xp - x0
-    if Z.shape[1] == 0:
-        return xp if e @ S @ e <= r2 * (1 + 1e-9) + 1e-12 else None
-    Sp = Z.T @ S @ Z
-    h = Z.T @ S @ e
-    Sp_inv = np.linalg.inv(Sp) if Sp.shape[0] > 1 else 1.0 / Sp
-    y0 = -Sp_inv @ h
-    rr = r2 - (e @ S @ e - h @ Sp_inv @ h)
-    if rr < 0:
-        return None
-    zc = Z.T @ c
-    q = zc @ Sp_inv @ zc
-    y = y0 if q <= 0 else y0 + np.sqrt(rr / q) * (Sp_inv @ zc)
-    return xp + Z @ y
+def _extremes(P, x0, r2, c, N, b, S=None):
+    """argmax cᵢᵀx over {(x−x0)ᵀS(x−x0) ≤ r², N_i x = b_i} for a batch of objectives
+    and active sets.
+
+    Closed form with P = S⁻¹: on the slice the ellipsoid's centre is
+    ``x_c = x0 + P Nᵀ (N P Nᵀ)⁻¹ (b − N x0)``, its squared radius
+    ``ρ² = r² − (b − N x0)ᵀ (N P Nᵀ)⁻¹ (b − N x0)``, and the extreme
+    ``x_c + √(ρ²/q) P_N c`` with ``P_N = P − P Nᵀ (N P Nᵀ)⁻¹ N P``, ``q = cᵀ P_N c``.
+
+    Parameters
+    ----------
+    P : (d, d) inverse of the ellipsoid's shape S; x0 : (d,) centre; r2 : radius²
+    c : (C, d) objectives; N : (C, m, d) active rows, m ≥ 1; b : (C, m) their bounds.
+
+    Returns
+    -------
+    x : (C, d) the extremes; ok : (C,) False where the slice is empty or the rows of
+    N are dependent (the same point is then reached by a smaller active set).
+
+    With m = d the slice is the vertex ``N⁻¹ b``, solved directly and tested with S:
+    through P the vertex of an elongated ellipsoid (a barely observable tangential
+    part, cond P ~ 1e4, P ~ 1e11) came out 1e-3 mN off the cone's apex.
+    """
+    C, m, d = N.shape
+    if m == d:
+        NNt = N @ N.transpose(0, 2, 1)
+        ok = np.linalg.det(NNt) > DEPENDENT_SIN2 * np.prod(np.einsum("cmm->cm", NNt), axis=1)
+        N = np.where(ok[:, None, None], N, np.eye(d))
+        try:
+            x = np.linalg.solve(N, b[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # rounding hid an exact dependence: one at a time
+            x = np.zeros((C, d))
+            for i in range(C):
+                try:
+                    x[i] = np.linalg.solve(N[i], b[i])
+                except np.linalg.LinAlgError:
+                    ok[i] = False
+        e = x - x0
+        ok &= np.einsum("ca,ab,cb->c", e, S, e) <= r2 * (1 + 1e-9) + 1e-12
+        return x, ok
+    NNt = N @ N.transpose(0, 2, 1)
+    rows2 = np.prod(np.einsum("cmm->cm", NNt), axis=1)
+    # det(N Nᵀ) / Π‖n_i‖² is the squared sine of the rows' angles (1 for one row).
+    ok = np.linalg.det(NNt) > DEPENDENT_SIN2 * rows2 if m > 1 else rows2 > 0
+    PNt = P @ N.transpose(0, 2, 1)  # (C, d, m)
+    NPN = N @ PNt
+    # A row along a direction the ellipsoid has no extent in (singular P) is left to
+    # the smaller active sets, like dependent rows.
+    diag = np.einsum("cmm->cm", NPN)
+    ok &= np.all(diag > 1e-14 * max(float(np.trace(P)), 1e-300) * np.einsum("cmm->cm", NNt),
+                 axis=1)
+    if m > 1:
+        ok &= np.linalg.det(NPN) > DEPENDENT_SIN2 * np.prod(np.maximum(diag, 1e-300), axis=1)
+    NPN = NPN + (~ok)[:, None, None] * np.eye(m)  # excluded rows: any regular matrix
+    res = b - N @ x0
+    Pc = c @ P  # (C, d), P symmetric
+    sol = np.linalg.solve(NPN, np.stack([res, np.einsum("cmd,cd->cm", N, Pc)], 2))
+    xc = x0 + (PNt @ sol[..., :1])[..., 0]
+    rr = r2 - np.sum(res * sol[..., 0], axis=1)
+    PNc = Pc - (PNt @ sol[..., 1:])[..., 0]
+    q = np.sum(PNc * c, axis=1)
+    live = q > 1e-12 * np.maximum(np.sum(c * Pc, axis=1), 1e-300)
+    step = np.where(live, np.sqrt(np.maximum(rr, 0.0) / np.where(live, q, 1.0)), 0.0)
+    ok &= rr >= -(1e-9 * r2 + 1e-12)
+    return xc + step[:, None] * PNc, ok
 
 
-def interval(S, center, r2, c, G, h, A=None, b=None) -> tuple[float, float]:
+def interval(S, center, r2, c, G, h, A=None, b=None, P=None) -> tuple[float, float]:
     """Range (lo, hi) of cᵀx over the ellipsoid {(x−center)ᵀS(x−center) ≤ r2},
-    ``G x ≤ h`` and ``A x = b``. Returns (nan, nan) when the set is empty."""
+    ``G x ≤ h`` and ``A x = b``. Returns (nan, nan) when the set is empty.
+
+    ``P`` = S⁻¹ (the covariance-like shape) may be given instead of inverting S: it is
+    all the closed form needs, and stays defined where S is singular.
+
+    Exact: the extreme of a linear function over the ellipsoid cut by at most d of
+    the half-spaces is reached with some subset of them active; every subset is
+    solved in closed form (:func:`_extremes`, both ends and all subsets of one size
+    in one batch) and the best feasible one kept.
+    """
     d = len(center)
-    A = np.zeros((0, d)) if A is None else A
-    b = np.zeros(0) if b is None else b
+    A = np.zeros((0, d)) if A is None else np.asarray(A, float).reshape(-1, d)
+    b = np.zeros(0) if b is None else np.asarray(b, float).reshape(-1)
+    G = np.asarray(G, float).reshape(-1, d)
+    h = np.asarray(h, float).reshape(-1)
     tol = 1e-7 * (1 + np.abs(center).max())
-    out = []
-    for sign in (1.0, -1.0):
-        best = -np.inf
-        for m in range(0, min(len(G), d) + 1):
-            for act in itertools.combinations(range(len(G)), m):
-                N = np.vstack([A, G[list(act)]])
-                rhs = np.concatenate([b, h[list(act)]])
-                x = _extreme(S, center, r2, sign * c, N, rhs)
-                if x is None or (len(G) and np.any(G @ x - h > tol)):
-                    continue
-                best = max(best, sign * c @ x)
-            if m == 0 and np.isfinite(best):
-                break  # the ellipsoid's own extreme is feasible, hence optimal
-        out.append(sign * best)
-    hi, lo = out
+    P = np.linalg.inv(S) if P is None else np.asarray(P, float)
+    P = 0.5 * (P + P.T)
+    signs = np.array([1.0, -1.0])
+    best = np.full(2, -np.inf)
+    todo = np.arange(2)
+    for m in range(0, min(len(G), d) + 1):
+        if len(A) + m > d or len(todo) == 0:
+            break  # more independent equalities than unknowns, or both ends found
+        combos = list(itertools.combinations(range(len(G)), m))
+        act = np.array(combos, int).reshape(len(combos), m)
+        which = np.repeat(todo, len(act))  # (C,) index of the end (0: hi, 1: lo)
+        cs = signs[which, None] * c
+        if len(A) + m == 0:
+            Pc = cs @ P
+            q = np.sum(Pc * cs, axis=1)
+            x = center + np.sqrt(r2 / np.where(q > 0, q, 1.0))[:, None] * Pc * (q > 0)[:, None]
+            ok = np.ones(len(cs), bool)
+        else:
+            act = np.tile(act, (len(todo), 1))
+            N = np.concatenate([np.broadcast_to(A, (len(act),) + A.shape), G[act]], 1)
+            rhs = np.concatenate([np.broadcast_to(b, (len(act), len(b))), h[act]], 1)
+            x, ok = _extremes(P, center, r2, cs, N, rhs, S)
+        if len(G):
+            ok &= np.all(x @ G.T - h <= tol, axis=1)
+        val = np.where(ok, np.sum(x * cs, axis=1), -np.inf)
+        np.maximum.at(best, which, val)
+        if m == 0:  # an end whose ellipsoid extreme is feasible is optimal there
+            todo = np.flatnonzero(~np.isfinite(best))
+    hi, lo = best[0], -best[1]
     if not np.isfinite(hi) or not np.isfinite(lo):
         return float("nan"), float("nan")
     return float(lo), float(hi)
@@ -120,7 +185,7 @@ def magnitude_intervals(
         e = f_hat - x_free[sl]
         r2 = e @ S @ e + CHI2_1_95 * sigma2
         G, h, A, b = rows_for[k]
-        lo, hi = interval(S, x_free[sl], r2, c, G, h, A, b)
+        lo, hi = interval(S, x_free[sl], r2, c, G, h, A, b, P=Hinv[sl, sl])
         if not np.isfinite(lo):
             lo = hi = nrm
         out[k] = (max(lo, 0.0), max(hi, 0.0))

@@ -88,3 +88,37 @@ def test_empty_support_gives_no_force_and_the_full_residual(cases) -> None:
     full = fit_support(model, np.sort(case.true_s_mm), fr, sl)
     assert empty.forces_mN.shape == (0, 2) and len(empty.ci95_magnitude()) == 0
     assert empty.rss > 100 * full.rss
+
+
+def test_interval_matches_a_conic_solver_in_3d() -> None:
+    """Closed-form extremes over an ellipsoid cut by half-spaces and an equality, against
+    CVXPY + Clarabel on the same sets (empty sets included)."""
+    import cvxpy as cp
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(40):
+        L = rng.normal(size=(3, 3))
+        S = L @ L.T + 10 ** rng.uniform(-3, 0) * np.eye(3)
+        center, c = rng.normal(size=3), rng.normal(size=3)
+        c /= np.linalg.norm(c)
+        G = rng.normal(size=(int(rng.integers(0, 5)), 3))
+        h = G @ center + rng.uniform(-0.5, 1.0, size=len(G))
+        A = rng.normal(size=(1, 3)) if rng.random() < 0.3 else np.zeros((0, 3))
+        b = A @ center + rng.uniform(-0.2, 0.2, size=len(A))
+        lo, hi = interval(S, center, 1.0, c, G, h, A, b)
+        x = cp.Variable(3)
+        cons = [cp.quad_form(x - center, S) <= 1.0]
+        cons += [G @ x <= h] if len(G) else []
+        cons += [A @ x == b] if len(A) else []
+        ends = []
+        for sense in (cp.Minimize, cp.Maximize):
+            prob = cp.Problem(sense(c @ x), cons)
+            prob.solve(solver=cp.CLARABEL)
+            ends.append(prob.value if prob.status == "optimal" else np.nan)
+        if not np.isfinite(ends[0]):
+            assert not np.isfinite(lo)
+            continue
+        checked += 1
+        assert abs(lo - ends[0]) < 1e-5 and abs(hi - ends[1]) < 1e-5
+    assert checked >= 20
