@@ -17,7 +17,7 @@ from constraints import ConstraintSet
 from solver.model import RodModel
 from solver.support_qp import constrained_batch
 
-RSS_SETTLED = 0.01
+RSS_SETTLED = 0.05
 """Polish stops when an accepted step changes the residual by less than this many σ²
 (the count rule compares residuals in units of σ², with penalties of 12–17)."""
 
@@ -71,7 +71,8 @@ def polish(
     settle, or when a step of less than half ``step_mm`` changes the residual by less
     than :data:`RSS_SETTLED` σ² (σ the model-free noise estimate). On the 25 two-force
     frames of ``benchmarks/speed_global.py`` this cut the mean evaluations per polish
-    from 6.0/6.2 (one/two forces) to 5.3/4.4.
+    from 6.0/6.2 (one/two forces) to 4.2/3.4 (settled: moves below 0.02 mm and force
+    changes below 0.1 mN; the final fit re-solves the forces on the last shape anyway).
     """
     s = np.sort(np.asarray(s_mm, dtype=float))
     K, d = len(s), model.dim
@@ -122,12 +123,12 @@ def polish(
                 radius = np.minimum(radius, 0.25 * np.abs(step))
         moved = float(np.max(np.abs(nxt.s - s)))
         settled = float(np.max(np.abs(nxt.x - cur.x)))
-        # The count compares residuals in units of σ²; a change of 1 % of σ² within
+        # The count compares residuals in units of σ²; a change of 5 % of σ² within
         # half a step decides nothing (without this, frames circled between points
         # 0.1–1 mm apart whose residuals differ by 1e-4 σ²).
         flat = abs(nxt.rss - cur.rss) < RSS_SETTLED * sigma2 and moved < 0.5 * step_mm
         s, cur = nxt.s, nxt
-        if (moved < 0.01 and settled < 0.05) or flat:
+        if (moved < 0.02 and settled < 0.1) or flat:
             break
     return Polished(s, lin, cur.rss)
 
