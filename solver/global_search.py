@@ -247,22 +247,27 @@ def estimate_global(problem: Problem, model: RodModel) -> Result:
             cs.spacing.min_spacing_mm, "to fit time_limit_ms and memory")
     # The polish and the final fit need a few ms after the search stops.
     deadline = None if limit is None else t0 + max(limit - _MS_FIXED, 0.0) / 1e3
+    stage, tic = {}, time.perf_counter()
     gs = build_grid_system(model, grid)
     sigma = model.cl.noise_sigma_mm
     search = _search_scip if use_scip else _search_exact
     tau = count_tau(gs, cs)
+    tic = _lap(stage, "grid", tic)
     outcomes, skipped = search(gs, cs, sizes, deadline, sigma, model, tau)
+    tic = _lap(stage, "search", tic)
     grid_rss = {K: o.rss for K, o in outcomes.items() if not o.excluded}
     if not grid_rss:
         raise ValueError("contacts: no support satisfies the spacing and range constraints")
     polished = {K: polish(model, grid[outcomes[K].support], cs, step_mm=_grid_step(grid))
                 for K in _worth_polishing(grid_rss, sigma, model, tau, cs)}
+    tic = _lap(stage, "polish", tic)
     # Smooth (correlated) error is measured on each polished size's own residual.
     smooth = smooth_noise_by_count(model, {K: (p.s_mm, p.lin) for K, p in polished.items()},
                                    tau)
     K_best = choose_count({K: p.rss for K, p in polished.items()}, sigma, model, tau, cs,
                           smooth)
     best = polished[K_best]
+    tic = _lap(stage, "count", tic)
     if K_best == 0:
         result = _no_force_result(model, t0)
     else:
@@ -271,6 +276,7 @@ def estimate_global(problem: Problem, model: RodModel) -> Result:
         result = result_from_fit(fit, model, "global", t0)
         result.constraint_violation = cs.violations(fit.s_mm, fit.forces_mN, fit.tangents)
     result.backend = "scip" if use_scip else "exact-search"
+    _lap(stage, "fit", tic)
     chosen = outcomes[K_best]
     result.certificate = {
         "objective": "residual sum of squares (mm²) on the grid, first linearization",
@@ -289,6 +295,7 @@ def estimate_global(problem: Problem, model: RodModel) -> Result:
         "count_rule": COUNT_RULE_TEXT,
         "count_penalty": tau,
         "estimated_work_ms": work,
+        "stage_ms": stage,
     }
     if skipped or any(not o.complete for o in outcomes.values()):
         result.status = "time_limit"
@@ -322,6 +329,13 @@ def _no_force_result(model: RodModel, t0: float) -> Result:
         status="optimal", time_ms=(time.perf_counter() - t0) * 1e3, fitted_points_mm=fitted,
         s_nodes_mm=model.s, noise_sigma_mm=float(np.sqrt(np.sum(res**2) / dof)),
     )
+
+
+def _lap(stage: dict[str, float], name: str, tic: float) -> float:
+    """Record the ms since ``tic`` under ``name``; return the new tic."""
+    now = time.perf_counter()
+    stage[name] = (now - tic) * 1e3
+    return now
 
 
 def _finite(v: float) -> float | None:

@@ -10,9 +10,11 @@ several percent (0.1 mm noise at 0.38 mm spacing), and every force estimate with
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
-from scipy.signal import savgol_filter
+from scipy.ndimage import convolve1d
+from scipy.signal import savgol_coeffs
 
 from solver.problem import Smoothing
 
@@ -163,7 +165,32 @@ def smooth(
         win = len(points) - (1 - len(points) % 2)
     if win <= smoothing.polyorder:
         return points.copy()
-    return savgol_filter(points, win, smoothing.polyorder, axis=0, mode="interp")
+    return savgol_interp(points, win, smoothing.polyorder)
+
+
+@lru_cache(maxsize=64)
+def _savgol_operators(win: int, polyorder: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Convolution coefficients (win,) and the end operators (win // 2, win) of
+    ``savgol_filter(..., mode="interp")``: the first and last ``win // 2`` outputs are
+    a degree-``polyorder`` fit to the ``win`` samples at that end, evaluated there."""
+    half = win // 2
+    V = np.vander(np.arange(win, dtype=float), polyorder + 1)
+    fit = V @ np.linalg.pinv(V)  # (win, win): least-squares polynomial projector
+    return savgol_coeffs(win, polyorder), fit[:half].copy(), fit[win - half:].copy()
+
+
+def savgol_interp(x: np.ndarray, win: int, polyorder: int) -> np.ndarray:
+    """``scipy.signal.savgol_filter(x, win, polyorder, axis=0, mode="interp")`` (x (n, d),
+    n ≥ win) with the coefficients and end fits cached per (win, polyorder): the same
+    numbers to rounding, without refitting the end polynomials every frame (0.8 of the
+    0.9 ms the filter took per 532-node frame)."""
+    coeffs, first, last = _savgol_operators(win, polyorder)
+    out = convolve1d(x, coeffs, axis=0, mode="constant")
+    half = win // 2
+    if half:
+        out[:half] = first @ x[:win]
+        out[-half:] = last @ x[-win:]
+    return out
 
 
 def prepare(points_mm: np.ndarray, smoothing: Smoothing) -> Centerline:
