@@ -48,6 +48,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+from scipy.fft import irfft, next_fast_len, rfft
 from scipy.optimize import brentq
 from scipy.special import chdtrc, chdtri, gammaln
 from scipy.stats import chi2
@@ -201,19 +202,21 @@ def _normal_part(x: np.ndarray, tangents: np.ndarray) -> np.ndarray:
 def _lag_products(x: np.ndarray) -> np.ndarray:
     """``c[h] = Σ_i x_i · x_{i+h}`` (h = 0..n−1), summed over the trailing axes of x (n, ...)."""
     n = x.shape[0]
-    f = np.fft.rfft(x.reshape(n, -1), 2 * n, axis=0)
-    return np.fft.irfft(np.sum(np.abs(f) ** 2, axis=1), 2 * n)[:n]
+    L = next_fast_len(2 * n, real=True)  # any L ≥ 2n − 1 avoids wrap-around
+    f = rfft(x.reshape(n, -1), L, axis=0)
+    return irfft(np.sum(np.abs(f) ** 2, axis=1), L)[:n]
 
 
 def _lag_window_apply(x: np.ndarray, w: np.ndarray) -> np.ndarray:
     """``W x`` along axis 0 for the symmetric Toeplitz W with first row w (b+1,), x (n, ...)."""
     n, b = x.shape[0], len(w) - 1
-    ker = np.zeros(2 * n)
+    L = next_fast_len(2 * n, real=True)
+    ker = np.zeros(L)
     ker[: b + 1] = w
     if b:
         ker[-b:] = w[:0:-1]
-    f = np.fft.rfft(x.reshape(n, -1), 2 * n, axis=0) * np.fft.rfft(ker)[:, None]
-    return np.fft.irfft(f, 2 * n, axis=0)[:n].reshape(x.shape)
+    f = rfft(x.reshape(n, -1), L, axis=0) * rfft(ker)[:, None]
+    return irfft(f, L, axis=0)[:n].reshape(x.shape)
 
 
 def smooth_noise_variance(
