@@ -132,17 +132,34 @@ def test_grid_design_with_tip_anchor(cases) -> None:
     assert np.max(np.abs(A - B)) <= 1e-12 * np.max(np.abs(A))
 
 
-def _accuracy(cases, family, count, seed, keep=None, results=None) -> Summary:
+def _accuracy(cases, family, count, seed, keep=None, results=None, points=None) -> Summary:
     summ = Summary()
     rng = np.random.default_rng(seed)
     for case in cases(seed, count, family):
-        res, score = run_case(case, case.noisy_points(SIGMA, rng), method="global")
+        pts = case.noisy_points(SIGMA, rng)
+        res, score = run_case(case, pts, method="global")
         summ.add(score)
-        if keep is not None:
-            keep.append(case)
-        if results is not None:
-            results.append(res)
+        for store, item in ((keep, case), (results, res), (points, pts)):
+            if store is not None:
+                store.append(item)
     return summ
+
+
+def _assert_below_the_noise(case, pts, res, score) -> None:
+    """A frame that got fewer forces: even the true support (true positions,
+    known-method fit) does not lower the residual of the chosen smaller support by the
+    count penalty, i.e. no rule at this false-alarm rate could have seen the missing
+    force (a search that misses a detectable support fails here)."""
+    from solver.count_rule import count_noise_variance
+
+    known, _ = run_case(case, pts, method="known")
+    rss_true = known.rms_residual_mm**2 * len(pts)
+    cert = res.certificate
+    rss = {int(k): v for k, v in cert["polished_rss_mm2"].items()}
+    s2 = count_noise_variance({**rss, score.n_true: rss_true}, cert["noise_sigma_mm"],
+                              pts.size, case.dim)
+    drop = (rss[score.n_est] - rss_true) / s2
+    assert drop < (score.n_true - score.n_est) * cert["count_penalty"], (drop, rss)
 
 
 def _interval_coverage(seen, results) -> tuple[int, int]:
@@ -169,14 +186,16 @@ def test_accuracy_on_simulated_frames(cases) -> None:
     spread at 0.1 mm). The count misses only where neighbouring forces push the same way:
     outside the stretch between them the shape is that of their resultant, and when that
     stretch is short or one force small, the residual drop of splitting the resultant is
-    below the noise threshold of the count rule. Such frames decide whether 90 % is
-    reached on a given sample (92.5 % on 80 other planar frames), so the count target is
-    reported as an expected failure when missed, after the strict checks.
+    below the noise threshold of the count rule: every miss is checked against the
+    true support (:func:`_assert_below_the_noise`). Such frames decide whether 90 % is
+    reached on a given sample (this one: 34/40; 240 other frames of the same families,
+    seeds 9100/9101: 94.2 %), so the count target is reported as an expected failure
+    when missed, after the strict checks.
     """
-    summ, seen, results = Summary(), [], []
+    summ, seen, results, points = Summary(), [], [], []
     # Different seeds: the two families draw their loads from the same generator stream.
     for family, seed in (("planar", 5150), ("soft_tip", 5151)):
-        for f in _accuracy(cases, family, 20, seed, seen, results).frames:
+        for f in _accuracy(cases, family, 20, seed, seen, results, points).frames:
             summ.add(f)
     rate = summ.count_right_rate
     hit, total = _interval_coverage(seen, results)
@@ -189,10 +208,11 @@ def test_accuracy_on_simulated_frames(cases) -> None:
     assert summ.mean_position_error() <= 2.0
     assert summ.mean_relative_pct(50.0) <= 7.0
     assert summ.mean_magnitude_error() <= 15.0
-    for case, f in zip(seen, summ.frames, strict=True):
+    for case, f, res, pts in zip(seen, summ.frames, results, points, strict=True):
         assert f.n_est <= f.n_true  # noise never adds a force
-        if f.n_est < f.n_true:  # only neighbours pushing the same way merge
+        if f.n_est < f.n_true:  # only neighbours pushing the same way merge, undetectably
             assert np.any(np.sign(case.true_normal_mN[:-1]) == np.sign(case.true_normal_mN[1:]))
+            _assert_below_the_noise(case, pts, res, f)
     if rate < 0.9:
         pytest.xfail(f"count right {rate:.2f} < 0.90: merged same-way pairs (see docstring)")
 
@@ -219,13 +239,8 @@ def test_three_forces_exact_without_noise_and_never_spurious_with_it(cases) -> N
 
 
 def test_every_missed_force_is_below_the_noise(cases) -> None:
-    """Three forces at 0.1 mm: a frame may get fewer forces only when even the true
-    support (true positions, known-method fit) does not lower the residual of the
-    chosen smaller support by the count penalty, i.e. when no rule at this false-alarm
-    rate could have seen the missing force. A search that misses a detectable
-    support fails here."""
-    from solver.count_rule import count_noise_variance
-
+    """Three forces at 0.1 mm: a frame may get fewer forces only when the missing ones
+    are below the noise (:func:`_assert_below_the_noise`)."""
     rng = np.random.default_rng(4346)
     missed = 0
     for case in cases(4345, 8, "three_forces"):
@@ -234,14 +249,7 @@ def test_every_missed_force_is_below_the_noise(cases) -> None:
         if score.n_est >= score.n_true:
             continue
         missed += 1
-        known, _ = run_case(case, pts, method="known")
-        rss_true = known.rms_residual_mm**2 * len(pts)
-        cert = res.certificate
-        rss = {int(k): v for k, v in cert["polished_rss_mm2"].items()}
-        s2 = count_noise_variance({**rss, score.n_true: rss_true}, cert["noise_sigma_mm"],
-                                  pts.size, case.dim)
-        drop = (rss[score.n_est] - rss_true) / s2
-        assert drop < (score.n_true - score.n_est) * cert["count_penalty"], (drop, rss)
+        _assert_below_the_noise(case, pts, res, score)
     assert missed >= 1  # the family has undetectable forces at this noise (else vacuous)
 
 
