@@ -10,8 +10,10 @@
    ``‖R φ − c‖²`` with ``R = Λ^½ Vᵀ`` from the eigen-decomposition of the reduced
    Gram in these coordinates, truncated to eigenvalues above 1e-12 of the largest
    (the rest are flat directions no force of plausible size can excite above the
-   noise). Backends and caching: :mod:`solver.relaxation` (direct sparse Clarabel by
-   default, any installed CVXPY solver by name through a DPP-compiled problem).
+   noise; computed through a pivoted Cholesky factor,
+   :func:`solver.low_rank.low_rank_factor`). Backends and caching:
+   :mod:`solver.relaxation` (direct sparse Clarabel by default, any installed CVXPY
+   solver by name through a DPP-compiled problem).
 3. **Friction, convexly.** The friction set (a bowtie in 2D, the outside of a cone
    around the tangent in 3D) is not convex, so the relaxation uses its epigraph
    form: ``u_j ≥ ‖b_j‖`` (normal part) and ``|a_j| ≤ μ u_j``, and the sparsity
@@ -49,9 +51,11 @@
    and the run combinations at the runs' own positions.
 6. **Polish, count, re-linearize.** Each size is polished continuously by a few steps
    of the paper's constrained Gauss–Newton on ``[F, s]`` (friction, spacing, range and
-   a known sliding rule enforced; :func:`solver.paper.gauss_newton`). The count is
-   chosen by :func:`solver.count_rule.select_count` (a 1 % false-alarm test per
-   added force, anywhere in the range) on these residuals, and the chosen support is
+   a known sliding rule enforced; :func:`solver.paper.gauss_newton`), except a size
+   above the best count of the starts whose score trails by more than ``global``'s
+   POLISH_BAND (:func:`_can_win`: it cannot win the count). The count is chosen by
+   :func:`solver.count_rule.select_count` (a 1 % false-alarm test per added force,
+   anywhere in the range) on these residuals, and the chosen support is
    re-linearized with exact friction and both sliding signs by
    :func:`solver.support_fit.fit_support`.
 
@@ -74,9 +78,15 @@ from solver.convex_search import (
     polish_starts,
     project_spacing,
 )
-from solver.count_rule import count_penalty, select_count, smooth_noise_by_count
+from solver.count_rule import (
+    count_noise_variance,
+    count_penalty,
+    select_count,
+    smooth_noise_by_count,
+)
 from solver.estimate import register
 from solver.gauss_newton import gauss_newton
+from solver.global_search import POLISH_BAND
 from solver.grid_design import build_grid_system
 from solver.model import RodModel
 from solver.paper import finish
@@ -120,24 +130,6 @@ def estimate_convex(problem: Problem, model: RodModel) -> Result:
     if cs.count.k_min == 0:
         supports[0] = (np.zeros(0), gs.yy)
     stage["search"] = (time.perf_counter() - tic) * 1e3
-    tic = time.perf_counter()
-    # Every size is polished off the grid (a few Gauss–Newton steps on [F, s], friction
-    # and sliding enforced) before the counts are compared: a large force a fraction of
-    # a millimetre off leaves a residual that a spurious force would absorb.
-    steps = 0
-    for K in sorted(starts):
-        if deadline is not None and time.perf_counter() > deadline and steps:
-            break
-        s0 = project_spacing(cs, starts[K][0])
-        if s0 is None:
-            continue
-        # A known sliding rule is kept; an unknown one is left to fit_support (both
-        # signs) so the polish does not commit to the sign of one first-shape fit.
-        sign = {"inserting": 1, "retracting": -1, "none": 0}.get(cs.sliding.sliding)
-        run = gauss_newton(model, lin, s0, starts[K][2], cs, sign,
-                           POLISH_STEPS, deadline)
-        steps += run.steps
-        supports[K] = (run.s_mm, run.rss)
     if not supports:
         # The relaxation returned no force at all (a failed or inaccurate backend): say
         # so, and let estimate's fallback chain take the frame.
@@ -145,7 +137,27 @@ def estimate_convex(problem: Problem, model: RodModel) -> Result:
             f"convex: the relaxation ({relax.backend}, status {relax.status}) left no "
             "candidate support"
         )
+    tic = time.perf_counter()
     tau = count_penalty(gs.M, model.dim, path_length_rad=gs.path_length(model.dim))
+    # Sizes are polished off the grid (a few Gauss–Newton steps on [F, s], friction and
+    # sliding enforced) before the counts are compared: a large force a fraction of a
+    # millimetre off leaves a residual that a spurious force would absorb.
+    steps = 0
+    # A known sliding rule is kept; an unknown one is left to fit_support (both signs)
+    # so the polish does not commit to the sign of one first-shape fit.
+    sign = {"inserting": 1, "retracting": -1, "none": 0}.get(cs.sliding.sliding)
+    start_best = _best_count({K: v[1] for K, v in supports.items()}, sigma, model, tau)
+    for K in sorted(starts):
+        if deadline is not None and time.perf_counter() > deadline and steps:
+            break
+        if K > start_best and not _can_win(K, supports, sigma, model, tau):
+            continue
+        s0 = project_spacing(cs, starts[K][0])
+        if s0 is None:
+            continue
+        run = gauss_newton(model, lin, s0, starts[K][2], cs, sign, POLISH_STEPS, deadline)
+        steps += run.steps
+        supports[K] = (run.s_mm, run.rss)
     K_best = select_count({K: v[1] for K, v in supports.items()}, sigma,
                           model.n * model.dim, gs.M, model.dim, tau=tau,
                           smooth_s2=smooth_noise_by_count(
@@ -174,3 +186,34 @@ def estimate_convex(problem: Problem, model: RodModel) -> Result:
     if budget_note:
         result.warnings.append(budget_note)
     return result
+
+
+def _scores(rss: dict[int, float], sigma_mm: float, model: RodModel,
+            tau: float) -> dict[int, float]:
+    """The count rule's plain scores ``rss_K / σ² + τ K`` (:func:`select_count`)."""
+    s2 = count_noise_variance(rss, sigma_mm, model.n * model.dim, model.dim)
+    return {K: v / s2 + tau * K for K, v in rss.items()}
+
+
+def _best_count(rss: dict[int, float], sigma_mm: float, model: RodModel, tau: float) -> int:
+    score = _scores(rss, sigma_mm, model, tau)
+    return min(score, key=score.get)
+
+
+def _can_win(K: int, supports: dict[int, tuple[np.ndarray, float]], sigma_mm: float,
+             model: RodModel, tau: float) -> bool:
+    """Whether size K, above the best count on the polish starts, is worth polishing:
+    its start's score is within :data:`POLISH_BAND` penalties τ of the best score so far
+    (smaller sizes already polished).
+
+    Polishing only lowers a residual (Gauss–Newton accepts descent steps only), and the
+    count :func:`select_count` picks is never above the plain minimizer of these scores
+    (a noise estimate raised for a test only favours smaller counts), so a skipped size
+    changes the count only if its polish would have dropped its score by more than the
+    band. On 500 accuracy-benchmark frames (five families, noise 0–0.25 mm and corr0.1)
+    the largest such drop of a size above the starts' best was 0.24 τ (99th percentile
+    0.11 τ); smaller sizes are always polished (there a start can be far off: drops of
+    50 τ, global's reason too). A skipped size competes with its start's residual.
+    """
+    score = _scores({k: v[1] for k, v in supports.items()}, sigma_mm, model, tau)
+    return score[K] <= min(score.values()) + POLISH_BAND * tau

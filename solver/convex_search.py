@@ -139,6 +139,22 @@ class PairSearch(NormalSearch):
     the others, then a closed-form 2q×2q solve per pair of candidates.
     """
 
+    def __init__(self, gs: GridSystem, spacing_mm: float):
+        super().__init__(gs, spacing_mm)
+        self._profiles: dict[bytes, np.ndarray] = {}
+
+    def add_profile(self, idx: np.ndarray) -> np.ndarray:
+        """:meth:`NormalSearch.add_profile`, memoized (read-only result): the exchange's
+        last sweep, :meth:`refine` and the next size's start ask for the same supports
+        (40 % of the calls on the benchmark frames)."""
+        key = np.asarray(idx, dtype=np.int64).tobytes()
+        prof = self._profiles.get(key)
+        if prof is None:
+            prof = super().add_profile(idx)
+            prof.flags.writeable = False
+            self._profiles[key] = prof
+        return prof
+
     def fits(self, supports: np.ndarray) -> np.ndarray:
         """Normal-force residuals (B,) mm² of supports (B, K) at once (to rank starts)."""
         idx = np.asarray(supports, dtype=int)
@@ -220,11 +236,14 @@ class PairSearch(NormalSearch):
                                   <= reach)
             prof = self.pair_profile(others, rows)
             a, j = np.unravel_index(int(np.argmin(prof)), prof.shape)
-            if not prof[a, j] < best - 1e-12 * max(best, 1.0):
+            moved = np.sort(np.append(others, [rows[a], j]))
+            # The same support "improved" is the profile's closed form undercutting the
+            # fit by rounding (1e-11 relative): no move (it reset the cycle, up to
+            # max_moves exchanges of an unchanged support).
+            if not prof[a, j] < best - 1e-12 * max(best, 1.0) or np.array_equal(moved, idx):
                 quiet += 1
                 continue
-            idx = np.sort(np.append(others, [rows[a], j]))
-            best, moves = float(prof[a, j]), moves + 1
+            idx, best, moves = moved, float(prof[a, j]), moves + 1
             new_idx, best = self.exchange(idx)
             # The pair just moved is optimal given the others unless the exchange moved.
             quiet = 1 if np.array_equal(new_idx, idx) else 0

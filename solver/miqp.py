@@ -7,7 +7,8 @@ and handed to a general mixed-integer solver. In 2D, per candidate j (local part
 
 - objective: ``rss = ‖R x − c‖² + const`` with ``x = Σ_j a_j t_j + b_j n_j`` and
   ``Rᵀ R = H`` (eigen-factor of the grid Gram, eigenvalues below 1e-12 of the largest
-  dropped), i.e. the grid residual of :class:`solver.grid.GridSystem`;
+  dropped; :func:`solver.low_rank.whitened`), i.e. the grid residual of
+  :class:`solver.grid.GridSystem`;
 - activity ``z_j ∈ {0, 1}``: ``|b_j| ≤ M z_j`` (and ``|a_j| ≤ μ M z_j``, implied);
 - side of contact ``w_j ∈ {0, 1}`` (the bowtie's two cones): ``w_j = 1`` means
   ``b_j ≥ 0, |a_j| ≤ μ b_j``; ``w_j = 0`` means ``b_j ≤ 0, |a_j| ≤ −μ b_j`` (big-M rows);
@@ -34,6 +35,7 @@ import numpy as np
 
 from constraints import ConstraintSet
 from solver.grid import GridSystem
+from solver.low_rank import whitened
 from solver.support_qp import local_frames
 
 SCIP_PARAMS = {"separating/maxrounds": 1, "separating/maxroundsroot": 5}
@@ -144,10 +146,7 @@ def solve_miqp(
     t0 = time.perf_counter()
     M, d = gs.M, gs.dim
     Mb = big_m(gs, cs, [K]) if big_m_mN is None else big_m_mN
-    lam, V = np.linalg.eigh(gs.H)
-    keep = lam > 1e-12 * lam[-1]
-    R = np.sqrt(lam[keep])[:, None] * V[:, keep].T
-    c = (V[:, keep].T @ gs.g) / np.sqrt(lam[keep])
+    R, c = whitened(gs.H, gs.g)
     const = gs.yy - float(c @ c)
     fr = local_frames(gs.tangents)
     Pt = np.zeros((M * d, M))

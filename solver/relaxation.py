@@ -26,7 +26,8 @@ from __future__ import annotations
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import clarabel
 import cvxpy as cp
@@ -36,8 +37,9 @@ from cvxpy.reductions.solvers import defines as cvx_defines
 
 from constraints import ConstraintSet
 from solver.grid import GridSystem
+from solver.low_rank import low_rank_factor
+from solver.support_qp import local_frames
 
-EIG_REL_TOL = 1e-12
 RANK_BUCKET = 16
 _CACHE_SIZE = 24
 _POLYGON = 16
@@ -143,17 +145,6 @@ def _compiled(key: tuple) -> _Compiled:
     return comp
 
 
-def local_frames(tangents: np.ndarray) -> np.ndarray:
-    """(M, d, d) orthonormal frames, columns [t, normal basis...] per candidate."""
-    M, d = tangents.shape
-    if d == 2:
-        return np.stack([tangents, np.stack([-tangents[:, 1], tangents[:, 0]], 1)], 2)
-    seed = np.eye(3)[np.argmin(np.abs(tangents), axis=1)]
-    n1 = seed - np.einsum("md,md->m", seed, tangents)[:, None] * tangents
-    n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
-    return np.stack([tangents, n1, np.cross(tangents, n1)], 2)
-
-
 @dataclass
 class Relaxation:
     """Solution of the relaxed problem on a grid.
@@ -181,12 +172,8 @@ def reduce_grid(gs: GridSystem) -> tuple[np.ndarray, np.ndarray, np.ndarray, int
     H4 = gs.H.reshape(M, d, M, d)
     Hl = np.einsum("jab,jakc,kcd->jbkd", L, H4, L, optimize=True).reshape(M * d, M * d)
     gl = np.einsum("jab,ja->jb", L, gs.g.reshape(M, d)).ravel()
-    lam, V = np.linalg.eigh(Hl)
-    keep = lam > EIG_REL_TOL * lam[-1]
-    lk, Vk = lam[keep], V[:, keep]
-    R = np.sqrt(lk)[:, None] * Vk.T
-    c = (Vk.T @ gl) / np.sqrt(lk)
-    return L, R, c, int(keep.sum())
+    R, lam = low_rank_factor(Hl)
+    return L, R, (R @ gl) / lam, len(lam)
 
 
 def discrepancy(sigma_mm: float, rank: int) -> float:
@@ -242,6 +229,7 @@ class _Pattern:
     perm: np.ndarray  # CSC slot -> entry of the COO value vector
     vals: np.ndarray  # COO values with R's entries zero
     r_slots: np.ndarray  # COO entries that hold R (row-major)
+    mu_slots: np.ndarray  # COO entries that hold −μ
     b: np.ndarray
     rho_row: int
     c_rows: np.ndarray
@@ -250,16 +238,19 @@ class _Pattern:
     cones: list
 
 
-_PATTERNS: OrderedDict[tuple, _Pattern] = OrderedDict()
-
-
 def _pattern(M: int, d: int, r: int, mu: float | None, sign: int | None) -> _Pattern:
-    key = (M, d, r, mu, sign)
-    with _CACHE_LOCK:
-        hit = _PATTERNS.get(key)
-        if hit is not None:
-            _PATTERNS.move_to_end(key)
-            return hit
+    """The cached structure with μ written into its values (μ as a key missed the cache
+    whenever μ changed; a 3D structure takes ~4 ms to build)."""
+    pat = _structure(M, d, r, mu is not None, sign)
+    if mu is None:
+        return pat
+    vals = pat.vals.copy()
+    vals[pat.mu_slots] = -float(mu)
+    return replace(pat, vals=vals)
+
+
+@lru_cache(maxsize=_CACHE_SIZE)
+def _structure(M: int, d: int, r: int, friction: bool, sign: int | None) -> _Pattern:
     n = M * d + M
     ia = np.arange(M) * d  # tangential (scaled) part of candidate j
     iu = M * d + np.arange(M)
@@ -281,12 +272,12 @@ def _pattern(M: int, d: int, r: int, mu: float | None, sign: int | None) -> _Pat
         add([ia], [1.0])
         cones.append(clarabel.ZeroConeT(M))
     k_nonneg = k
-    if mu is not None:
+    if friction:
         if d == 2:  # |b_j| <= u_j
             add([ia + 1, iu], [1.0, -1.0])
             add([ia + 1, iu], [-1.0, -1.0])
-        add([ia, iu], [1.0, -mu])  # |a_j| <= mu u_j
-        add([ia, iu], [-1.0, -mu])
+        add([ia, iu], [1.0, np.nan])  # |a_j| <= mu u_j (nan: the −μ slots)
+        add([ia, iu], [-1.0, np.nan])
     if sign in (1, -1):
         add([ia], [-float(sign)])
     if k > k_nonneg:
@@ -302,9 +293,9 @@ def _pattern(M: int, d: int, r: int, mu: float | None, sign: int | None) -> _Pat
     k += r + 1
     cones.append(clarabel.SecondOrderConeT(r + 1))
     # ||b_j|| <= u_j (3D) or ||phi_j|| <= u_j (no friction bound): s = [u_j; ...]
-    width = d if mu is None else (d - 1 if d == 3 else 0)
+    width = (d - 1 if d == 3 else 0) if friction else d
     if width:
-        first = 0 if mu is None else 1
+        first = 1 if friction else 0
         for j in range(M):
             rows.append(k + np.arange(width + 1))
             cols.append(np.r_[iu[j], ia[j] + first + np.arange(width)])
@@ -312,20 +303,18 @@ def _pattern(M: int, d: int, r: int, mu: float | None, sign: int | None) -> _Pat
             k += width + 1
             cones.append(clarabel.SecondOrderConeT(width + 1))
     rows_a, cols_a, vals_a = (np.concatenate(x) for x in (rows, cols, vals))
+    mu_slots = np.flatnonzero(np.isnan(vals_a))
+    vals_a[mu_slots] = 0.0
     tag = sp.csc_matrix((np.arange(1, len(vals_a) + 1, dtype=float), (rows_a, cols_a)),
                         shape=(k, n))
     perm = tag.data.astype(np.int64) - 1
     tag.data = vals_a[perm]
-    pat = _Pattern(
+    vals_a.flags.writeable = False  # cached: a frame writes into copies only
+    return _Pattern(
         A=tag, perm=perm, vals=vals_a, r_slots=r_first + np.arange(r * M * d),
-        b=np.zeros(k), rho_row=rho_row, c_rows=c_rows,
+        mu_slots=mu_slots, b=np.zeros(k), rho_row=rho_row, c_rows=c_rows,
         q=np.r_[np.zeros(M * d), np.ones(M)], P=sp.csc_matrix((n, n)), cones=cones,
     )
-    with _CACHE_LOCK:
-        _PATTERNS[key] = pat
-        while len(_PATTERNS) > _CACHE_SIZE:
-            _PATTERNS.popitem(last=False)
-    return pat
 
 
 def _solve_direct(M, d, R, c, rho2, mu, sign, time_limit_s) -> tuple[np.ndarray | None, str]:

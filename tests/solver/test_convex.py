@@ -16,7 +16,7 @@ import pytest
 
 from solver.estimate import estimate
 from solver.evaluation import problem_from_case, run_case
-from solver.relaxation import _PATTERNS
+from solver.relaxation import _structure
 from solver.scoring import Summary
 
 SEED = 303
@@ -99,9 +99,9 @@ def test_known_sliding_direction_is_exact(cases):
 def test_compiled_problem_is_reused(cases):
     _, prob = _one_problem(cases)
     estimate(prob)
-    n = len(_PATTERNS)
+    misses = _structure.cache_info().misses
     res = estimate(prob)
-    assert len(_PATTERNS) == n
+    assert _structure.cache_info().misses == misses
     assert res.certificate["relaxation"]["status"] == "optimal"
 
 
@@ -236,3 +236,86 @@ def test_batched_3d_friction_fits_match_the_inner_cone_solver(cases):
             qp = constrained_forces(H, g, gs.tangents[idx[b]], cs.friction, cs.sliding)
             ref = gs.yy + 2.0 * qp.objective
             assert rss[b] == pytest.approx(ref, rel=1e-4, abs=1e-9)
+
+
+# -- speed-ups that must not change the answer -------------------------------------------
+def _eigen_reduction(gs):
+    """The reference reduction: a full eigen-decomposition of the scaled local Gram."""
+    from solver.low_rank import EIG_REL_TOL
+    from solver.support_qp import local_frames
+
+    M, d = gs.M, gs.dim
+    L = local_frames(gs.tangents) / gs.scale[:, None, None]
+    Hl = np.einsum("jab,jakc,kcd->jbkd", L, gs.H.reshape(M, d, M, d), L).reshape(M * d, -1)
+    gl = np.einsum("jab,ja->jb", L, gs.g.reshape(M, d)).ravel()
+    lam, V = np.linalg.eigh(Hl)
+    keep = lam > EIG_REL_TOL * lam[-1]
+    return np.sqrt(lam[keep])[:, None] * V[:, keep].T, (V[:, keep].T @ gl) / np.sqrt(lam[keep])
+
+
+@pytest.mark.parametrize("family", ["planar", "3d"])
+def test_low_rank_reduction_reproduces_the_eigen_reduction(cases, family):
+    """Same rank (so the same discrepancy ρ²), the same quadratic fit term, and the same
+    relaxation optimum as the eigen-decomposition the pivoted Cholesky route replaces."""
+    from solver.relaxation import _sign, _solve_direct, discrepancy, reduce_grid
+
+    gs, cs = _grid(cases, family)
+    R0, c0 = _eigen_reduction(gs)
+    _, R1, c1, rank = reduce_grid(gs)
+    assert rank == len(c0) == len(R1)
+    scale = np.abs(R0.T @ R0).max()
+    assert np.abs(R1.T @ R1 - R0.T @ R0).max() <= 1e-12 * scale
+    assert np.abs(R1.T @ c1 - R0.T @ c0).max() <= 1e-9 * np.abs(R0.T @ c0).max()
+    assert c1 @ c1 == pytest.approx(c0 @ c0, rel=1e-8)
+    rho2 = discrepancy(0.05, rank)
+    objective = []
+    for R, c in ((R0, c0), (R1, c1)):
+        X, status = _solve_direct(gs.M, gs.dim, R, c, rho2, cs.friction.mu, _sign(cs), None)
+        assert status == "optimal"
+        u = np.maximum(np.linalg.norm(X[:, 1:], axis=1), np.abs(X[:, 0]) / cs.friction.mu)
+        objective.append(u.sum())
+    assert objective[1] == pytest.approx(objective[0], rel=1e-5)
+
+
+def test_friction_coefficient_is_a_value_of_the_cached_pattern(cases):
+    """A frame with another μ reuses the cached structure and solves exactly as a
+    freshly built pattern does."""
+    from solver.relaxation import _pattern, _structure
+
+    pat = _pattern(141, 2, 32, 0.123, None)
+    assert len(pat.mu_slots) == 2 * 141 and np.all(pat.vals[pat.mu_slots] == -0.123)
+    _, prob = _one_problem(cases)
+    other = replace(prob, friction=replace(prob.friction, coefficient=0.123))
+    estimate(prob)
+    misses = _structure.cache_info().misses
+    cached = estimate(other)
+    assert _structure.cache_info().misses == misses
+    _structure.cache_clear()
+    fresh = estimate(other)
+    assert [f.s_mm for f in cached.forces] == [f.s_mm for f in fresh.forces]
+    assert [tuple(f.force_mN) for f in cached.forces] == [tuple(f.force_mN) for f in fresh.forces]
+
+
+def test_skipping_hopeless_sizes_keeps_the_count(cases, monkeypatch):
+    """Sizes that trail the best start by more than POLISH_BAND penalties are not
+    polished; polishing every size must pick the same count (and support) on frames of
+    every family with one to three forces, noise-free and noisy."""
+    import solver.convex as convex
+
+    frames = []
+    for i, fam in enumerate(("planar", "3d", "soft_tip", "three_forces")):
+        rng = np.random.default_rng(40 + i)
+        for case in cases(SEED + 7 * i, 2, fam):
+            frames += [(case, case.sim.points_mm), (case, case.noisy_points(0.1, rng))]
+    skipped = []
+    for case, pts in frames:
+        prob = problem_from_case(case, pts, method="convex")
+        res = estimate(prob)
+        with monkeypatch.context() as m:
+            m.setattr(convex, "_can_win", lambda *a: True)
+            full = estimate(prob)
+        skipped.append(res.iterations < full.iterations)
+        assert len(res.forces) == len(full.forces)
+        for a, b in zip(res.forces, full.forces, strict=True):
+            assert a.s_mm == pytest.approx(b.s_mm, abs=1e-9)
+    assert any(skipped)  # the rule did skip somewhere, or this test tests nothing
