@@ -79,8 +79,8 @@ def polish(
     sigma2 = model.cl.noise_sigma_mm**2
     lin = lin or model.first_linearization()
     if K == 0:
-        return Polished(s, lin, float(model.project(model.y - model.offset(lin)) @
-                                      model.project(model.y - model.offset(lin))))
+        r = model.project(model.y - model.offset(lin))
+        return Polished(s, lin, float(r @ r))
     lo, hi, gap = cs.search_range.lo_mm, cs.search_range.hi_mm, cs.spacing.min_spacing_mm
 
     def feasible(step: np.ndarray) -> np.ndarray:

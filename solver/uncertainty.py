@@ -29,7 +29,7 @@ CHI2_1_95 = 3.841458820694124
 DEPENDENT_SIN2 = 1e-16
 
 
-def _extremes(P, x0, r2, c, N, b, S=None):
+def _extremes(P, S, x0, r2, c, N, b):
     """argmax cᵢᵀx over {(x−x0)ᵀS(x−x0) ≤ r², N_i x = b_i} for a batch of objectives
     and active sets.
 
@@ -40,7 +40,7 @@ def _extremes(P, x0, r2, c, N, b, S=None):
 
     Parameters
     ----------
-    P : (d, d) inverse of the ellipsoid's shape S; x0 : (d,) centre; r2 : radius²
+    P, S : (d, d) the ellipsoid's shape S and its inverse P; x0 : (d,) centre; r2 : radius²
     c : (C, d) objectives; N : (C, m, d) active rows, m ≥ 1; b : (C, m) their bounds.
 
     Returns
@@ -135,7 +135,7 @@ def interval(S, center, r2, c, G, h, A=None, b=None, P=None) -> tuple[float, flo
             act = np.tile(act, (len(todo), 1))
             N = np.concatenate([np.broadcast_to(A, (len(act),) + A.shape), G[act]], 1)
             rhs = np.concatenate([np.broadcast_to(b, (len(act), len(b))), h[act]], 1)
-            x, ok = _extremes(P, center, r2, cs, N, rhs, S)
+            x, ok = _extremes(P, S, center, r2, cs, N, rhs)
         if len(G):
             ok &= np.all(x @ G.T - h <= tol, axis=1)
         val = np.where(ok, np.sum(x * cs, axis=1), -np.inf)
