@@ -40,6 +40,7 @@ def _benchmarks(results: Path) -> list[tuple[str, str, list[str]]]:
         ("speed", "speed.py", []),
         ("speed_convex", "speed_convex.py", []),
         ("speed_global", "speed_global.py", []),
+        ("detectability", "detectability.py", ["--frames", "4"]),
         ("solvers", "solvers.py", ["--quick"]),
         ("latency", "latency.py", ["--quick"]),
     ]

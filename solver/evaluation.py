@@ -78,3 +78,32 @@ def run_case(case, points_mm: np.ndarray, **kw) -> tuple[Result, FrameScore]:
     result = estimate(problem_from_case(case, points_mm, **kw))
     result.time_ms = (time.perf_counter() - t0) * 1e3
     return result, score_result(case, result)
+
+
+def missed_force_drop(case, points_mm: np.ndarray, result: Result, score: FrameScore
+                      ) -> tuple[float, float] | None:
+    """For a frame that got fewer forces than it has: how much the true support (true
+    positions, ``known`` fit) lowers the residual of the count the method chose, in
+    units of the count rule's σ², and the penalty that drop had to beat,
+    ``(n_true − n_est) τ``. None when the count is not low or the result carries no
+    residuals per count (``polished_rss_mm2`` of ``global``, ``rss_by_count_mm2`` of
+    ``convex`` and ``paper``).
+
+    A drop below the penalty means no rule at the method's false-alarm rate could have
+    seen the missing force: a limit of the data, not of the search.
+    """
+    from solver.count_rule import count_noise_variance
+
+    cert = result.certificate or {}
+    by_count = cert.get("polished_rss_mm2") or cert.get("rss_by_count_mm2")
+    if score.n_est >= score.n_true or not by_count or "count_penalty" not in cert:
+        return None
+    rss = {int(k): float(v) for k, v in by_count.items()}
+    if score.n_est not in rss:
+        return None
+    known, _ = run_case(case, points_mm, method="known")
+    rss_true = known.rms_residual_mm**2 * len(points_mm)
+    s2 = count_noise_variance({**rss, score.n_true: rss_true}, cert["noise_sigma_mm"],
+                              np.size(points_mm), case.dim)
+    return ((rss[score.n_est] - rss_true) / s2,
+            (score.n_true - score.n_est) * float(cert["count_penalty"]))

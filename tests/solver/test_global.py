@@ -17,7 +17,7 @@ import pytest
 
 from constraints import ConstraintSet
 from solver.estimate import build_model, estimate
-from solver.evaluation import problem_from_case, run_case
+from solver.evaluation import missed_force_drop, problem_from_case, run_case
 from solver.exact_supports import LocalGram, bound_system, dual_bounds, enumerate_unconstrained
 from solver.grid import GridSystem, candidate_grid
 from solver.grid_design import build_grid_system, grid_design
@@ -148,18 +148,11 @@ def _accuracy(cases, family, count, seed, keep=None, results=None, points=None) 
 def _assert_below_the_noise(case, pts, res, score) -> None:
     """A frame that got fewer forces: even the true support (true positions,
     known-method fit) does not lower the residual of the chosen smaller support by the
-    count penalty, i.e. no rule at this false-alarm rate could have seen the missing
-    force (a search that misses a detectable support fails here)."""
-    from solver.count_rule import count_noise_variance
-
-    known, _ = run_case(case, pts, method="known")
-    rss_true = known.rms_residual_mm**2 * len(pts)
-    cert = res.certificate
-    rss = {int(k): v for k, v in cert["polished_rss_mm2"].items()}
-    s2 = count_noise_variance({**rss, score.n_true: rss_true}, cert["noise_sigma_mm"],
-                              pts.size, case.dim)
-    drop = (rss[score.n_est] - rss_true) / s2
-    assert drop < (score.n_true - score.n_est) * cert["count_penalty"], (drop, rss)
+    count penalty (:func:`solver.evaluation.missed_force_drop`), i.e. no rule at this
+    false-alarm rate could have seen the missing force (a search that misses a
+    detectable support fails here)."""
+    drop, penalty = missed_force_drop(case, pts, res, score)
+    assert drop < penalty, (drop, penalty, res.certificate["polished_rss_mm2"])
 
 
 def _interval_coverage(seen, results) -> tuple[int, int]:
