@@ -84,7 +84,7 @@ from solver.count_rule import (
     select_count,
     smooth_noise_by_count,
 )
-from solver.estimate import register
+from solver.estimate import lap_ms, register
 from solver.gauss_newton import gauss_newton
 from solver.global_search import POLISH_BAND
 from solver.grid_design import build_grid_system
@@ -115,12 +115,10 @@ def estimate_convex(problem: Problem, model: RodModel) -> Result:
     # Same Gram system as GridSystem.build (tested equal there), built from
     # candidate-independent integrals instead of one double integral per candidate.
     gs = build_grid_system(model, s_cand, lin)
-    stage["grid"] = (time.perf_counter() - tic) * 1e3
+    tic = lap_ms(stage, "grid", tic)
     remaining = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
-    tic = time.perf_counter()
     relax = solve_relaxation(gs, cs, sigma, solver, soc, direct, remaining)
-    stage["relaxation"] = (time.perf_counter() - tic) * 1e3
-    tic = time.perf_counter()
+    tic = lap_ms(stage, "relaxation", tic)
     runs = clusters(relax, s_cand)
     search = PairSearch(gs, cs.spacing.min_spacing_mm)
     found = grid_supports(search, cs, runs)
@@ -129,7 +127,7 @@ def estimate_convex(problem: Problem, model: RodModel) -> Result:
     supports: dict[int, tuple[np.ndarray, float]] = {K: (v[0], v[1]) for K, v in starts.items()}
     if cs.count.k_min == 0:
         supports[0] = (np.zeros(0), gs.yy)
-    stage["search"] = (time.perf_counter() - tic) * 1e3
+    tic = lap_ms(stage, "search", tic)
     if not supports:
         # The relaxation returned no force at all (a failed or inaccurate backend): say
         # so, and let estimate's fallback chain take the frame.
@@ -137,7 +135,6 @@ def estimate_convex(problem: Problem, model: RodModel) -> Result:
             f"convex: the relaxation ({relax.backend}, status {relax.status}) left no "
             "candidate support"
         )
-    tic = time.perf_counter()
     tau = count_penalty(gs.M, model.dim, path_length_rad=gs.path_length(model.dim))
     # Sizes are polished off the grid (a few Gauss–Newton steps on [F, s], friction and
     # sliding enforced) before the counts are compared: a large force a fraction of a
@@ -163,8 +160,7 @@ def estimate_convex(problem: Problem, model: RodModel) -> Result:
                           smooth_s2=smooth_noise_by_count(
                               model, {K: (v[0], lin) for K, v in supports.items()}, tau))
     timed_out = deadline is not None and time.perf_counter() > deadline
-    stage["polish"] = (time.perf_counter() - tic) * 1e3
-    tic = time.perf_counter()
+    tic = lap_ms(stage, "polish", tic)
     result = finish(
         problem, model, cs, supports, sigma, "convex", t0, steps, timed_out,
         extra={
@@ -176,7 +172,7 @@ def estimate_convex(problem: Problem, model: RodModel) -> Result:
         },
         chosen=K_best, count_dof=model.dim, n_candidates=gs.M, tau=tau,
     )
-    stage["fit"] = (time.perf_counter() - tic) * 1e3
+    lap_ms(stage, "fit", tic)
     result.certificate["stage_ms"] = stage
     result.backend = f"{relax.backend}+{result.backend}"
     if relax.status != "optimal":

@@ -147,6 +147,14 @@ def resolve_method(problem: Problem) -> str:
     raise ValueError("method: no method for unknown contact positions is available")
 
 
+def lap_ms(stage: dict[str, float], name: str, tic: float) -> float:
+    """Record the ms since ``tic`` (a ``time.perf_counter()``) under ``name`` in a
+    method's ``stage_ms``; return the new tic."""
+    now = time.perf_counter()
+    stage[name] = (now - tic) * 1e3
+    return now
+
+
 def build_model(problem: Problem) -> RodModel:
     cl = prepare(problem.points_mm, problem.smoothing)
     bad = np.flatnonzero(~np.all(np.isfinite(cl.tangents), axis=1))

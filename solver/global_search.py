@@ -50,7 +50,7 @@ from solver.count_rule import (
     select_count,
     smooth_noise_by_count,
 )
-from solver.estimate import METHODS, register, result_from_fit
+from solver.estimate import METHODS, lap_ms, register, result_from_fit
 from solver.exact_supports import LocalGram
 from solver.grid import candidate_grid
 from solver.grid_design import build_grid_system
@@ -252,22 +252,22 @@ def estimate_global(problem: Problem, model: RodModel) -> Result:
     sigma = model.cl.noise_sigma_mm
     search = _search_scip if use_scip else _search_exact
     tau = count_tau(gs, cs)
-    tic = _lap(stage, "grid", tic)
+    tic = lap_ms(stage, "grid", tic)
     outcomes, skipped = search(gs, cs, sizes, deadline, sigma, model, tau)
-    tic = _lap(stage, "search", tic)
+    tic = lap_ms(stage, "search", tic)
     grid_rss = {K: o.rss for K, o in outcomes.items() if not o.excluded}
     if not grid_rss:
         raise ValueError("contacts: no support satisfies the spacing and range constraints")
     polished = {K: polish(model, grid[outcomes[K].support], cs, step_mm=_grid_step(grid))
                 for K in _worth_polishing(grid_rss, sigma, model, tau, cs)}
-    tic = _lap(stage, "polish", tic)
+    tic = lap_ms(stage, "polish", tic)
     # Smooth (correlated) error is measured on each polished size's own residual.
     smooth = smooth_noise_by_count(model, {K: (p.s_mm, p.lin) for K, p in polished.items()},
                                    tau)
     K_best = choose_count({K: p.rss for K, p in polished.items()}, sigma, model, tau, cs,
                           smooth)
     best = polished[K_best]
-    tic = _lap(stage, "count", tic)
+    tic = lap_ms(stage, "count", tic)
     if K_best == 0:
         result = _no_force_result(model, t0)
     else:
@@ -276,7 +276,7 @@ def estimate_global(problem: Problem, model: RodModel) -> Result:
         result = result_from_fit(fit, model, "global", t0)
         result.constraint_violation = cs.violations(fit.s_mm, fit.forces_mN, fit.tangents)
     result.backend = "scip" if use_scip else "exact-search"
-    _lap(stage, "fit", tic)
+    lap_ms(stage, "fit", tic)
     chosen = outcomes[K_best]
     result.certificate = {
         "objective": "residual sum of squares (mm²) on the grid, first linearization",
@@ -329,13 +329,6 @@ def _no_force_result(model: RodModel, t0: float) -> Result:
         status="optimal", time_ms=(time.perf_counter() - t0) * 1e3, fitted_points_mm=fitted,
         s_nodes_mm=model.s, noise_sigma_mm=float(np.sqrt(np.sum(res**2) / dof)),
     )
-
-
-def _lap(stage: dict[str, float], name: str, tic: float) -> float:
-    """Record the ms since ``tic`` under ``name``; return the new tic."""
-    now = time.perf_counter()
-    stage[name] = (now - tic) * 1e3
-    return now
 
 
 def _finite(v: float) -> float | None:
