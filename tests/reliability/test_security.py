@@ -51,7 +51,11 @@ def _as_user(*argv: str) -> list[str]:
 def _interpreter() -> tuple[str, str] | None:
     """A Python the unprivileged user can run, and the PYTHONPATH it needs: this one,
     or (when this one sits under a private home, as a pyenv venv may) the system's
-    Python of the same version with this environment's site-packages."""
+    Python of the same version with this environment's site-packages. None when the
+    user cannot read the checkout itself (a clone under a private directory, such as
+    one made by ``mktemp -d``)."""
+    if subprocess.run(_as_user("test", "-r", str(REPO / "app" / "cli.py"))).returncode != 0:
+        return None
     if subprocess.run(_as_user("test", "-x", sys.executable)).returncode == 0:
         return sys.executable, str(REPO)
     system = Path(f"/usr/bin/python{sys.version_info.major}.{sys.version_info.minor}")
@@ -68,7 +72,7 @@ def test_serves_as_an_unprivileged_user_with_nothing_writable(tmp_path):
 
     found = _interpreter()
     if found is None:
-        pytest.skip("no Python that the unprivileged user can run")
+        pytest.skip("no Python and checkout that the unprivileged user can run and read")
     python, pythonpath = found
 
     cwd = tmp_path / "ro"
