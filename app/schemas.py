@@ -317,6 +317,7 @@ class ForceOut(BaseModel):
     tangential_mN: float
     ci95_mN: float
     ci95_range_mN: list[float] | None = None
+    s_ci95_range_mm: list[float] | None = None
 
 
 class FitOut(BaseModel):

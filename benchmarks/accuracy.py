@@ -215,23 +215,32 @@ def _fmt(v: float, digits: int = 2) -> str:
     return "–" if not np.isfinite(v) else f"{v:.{digits}f}"
 
 
+def _coverage(s: Summary, which: str) -> str:
+    """Percentage of matched true forces inside their 95 % interval on the frames whose
+    count is right; – when the method gives no such interval (``known`` positions)."""
+    hit, total = s.coverage(which)
+    return _fmt(100.0 * hit / total, 1) if total else "–"
+
+
 def headline_table(cells: dict[str, Cell]) -> str:
     """Markdown: one row per method, the compact numbers of DESIGN §1 and §4."""
     lines = [
         "| method | rel. error ≥ 50 mN (%) | rel. error all (%) | mean abs. error (mN) | "
-        "mean position error (mm) | count right (%) | median ms/frame | frames | failed |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "mean position error (mm) | count right (%) | |F| 95 % covers (%) | "
+        "s 95 % covers (%) | median ms/frame | frames | failed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, cell in cells.items():
         s = cell.summary
         if not s.frames:
-            lines.append(f"| {m} | " + " | ".join(["–"] * 6) + f" | 0 | {len(cell.errors)} |")
+            lines.append(f"| {m} | " + " | ".join(["–"] * 8) + f" | 0 | {len(cell.errors)} |")
             continue
         times = [f.time_ms for f in s.frames]
         lines.append(
             f"| {m} | {_fmt(s.mean_relative_pct(LARGE_MN))} | {_fmt(s.mean_relative_pct())} | "
             f"{_fmt(s.mean_magnitude_error())} | {_fmt(s.mean_position_error())} | "
-            f"{_fmt(100 * s.count_right_rate, 0)} | {_fmt(float(np.median(times)), 1)} | "
+            f"{_fmt(100 * s.count_right_rate, 0)} | {_coverage(s, 'magnitude')} | "
+            f"{_coverage(s, 'position')} | {_fmt(float(np.median(times)), 1)} | "
             f"{len(s.frames)} | {len(cell.errors)} |"
         )
     return "\n".join(lines)
@@ -267,7 +276,9 @@ def report(results: Results, methods, families, tiers, args, argv, elapsed_s, tr
         "A missed force counts its whole magnitude as error (relative 100 %) and has no "
         "position error; count right = the estimated number of forces equals the true one. "
         "Time is wall time per frame (model build + solve). A frame on which a method "
-        "raised is counted under *failed* and left out of that method's errors.",
+        "raised is counted under *failed* and left out of that method's errors. "
+        "*95 % covers*: the share of true forces inside the matched estimate's 95 % "
+        "interval of magnitude or position, on the frames whose count is right.",
         "",
         "## Headline: all families pooled, per noise tier",
         "",

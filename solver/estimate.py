@@ -55,19 +55,25 @@ def forces_from_fit(fit: SupportFit) -> list[Force]:
             tangential_mN=float(fit.forces_mN[k] @ fit.tangents[k]),
             ci95_mN=float(ci[k]),
             ci95_range_mN=(float(fit.ci95_range_mN[k, 0]), float(fit.ci95_range_mN[k, 1])),
+            s_ci95_range_mm=None if fit.s_ci95_range_mm is None
+            else (float(fit.s_ci95_range_mm[k, 0]), float(fit.s_ci95_range_mm[k, 1])),
         )
         for k in range(len(fit.s_mm))
     ]
 
 
-def result_from_fit(fit: SupportFit, model: RodModel, method: str, t0: float) -> Result:
+def result_from_fit(fit: SupportFit, model: RodModel, method: str, t0: float,
+                    cs=None) -> Result:
     """Render a support fit as a :class:`Result` (time measured from ``t0``, perf_counter).
 
     Every method but ``known`` estimated the positions too, so its intervals profile
-    them out (:meth:`SupportFit.with_estimated_positions`).
+    them out and each position gets an interval of its own
+    (:meth:`SupportFit.with_estimated_positions`, clipped to the search range of
+    ``cs``, a :class:`constraints.ConstraintSet`, when given).
     """
     if method != "known":
-        fit = fit.with_estimated_positions(model)
+        search = None if cs is None else (cs.search_range.lo_mm, cs.search_range.hi_mm)
+        fit = fit.with_estimated_positions(model, search)
     res = fit.residuals_mm
     warnings = list(fit.warnings) + fit_quality_warnings(fit.sigma_mm, model)
     return Result(
@@ -232,7 +238,8 @@ def failure_of(result: Result) -> str | None:
     numbers = [result.rms_residual_mm, result.max_residual_mm]
     for f in result.forces:
         numbers += [f.s_mm, f.normal_mN, f.tangential_mN, f.ci95_mN, *f.force_mN,
-                    *f.position_mm, *(f.ci95_range_mN or ())]
+                    *f.position_mm, *(f.ci95_range_mN or ()),
+                    *(f.s_ci95_range_mm or ())]
     if not np.all(np.isfinite(np.asarray(numbers, dtype=float))):
         return "non-finite values in the solution"
     return None

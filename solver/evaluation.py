@@ -67,8 +67,14 @@ def problem_from_case(
 def score_result(case, result: Result) -> FrameScore:
     s_est = np.array([f.s_mm for f in result.forces])
     f_est = np.array([f.force_mN for f in result.forces]).reshape(len(s_est), case.dim)
+
+    def ranges(name: str) -> np.ndarray:
+        rows = [getattr(f, name) or (np.nan, np.nan) for f in result.forces]
+        return np.array(rows, dtype=float).reshape(len(rows), 2)
+
     return score_frame(
-        case.true_s_mm, case.true_forces_mN, s_est, f_est, true_tangents(case), result.time_ms
+        case.true_s_mm, case.true_forces_mN, s_est, f_est, true_tangents(case), result.time_ms,
+        magnitude_ranges=ranges("ci95_range_mN"), position_ranges=ranges("s_ci95_range_mm"),
     )
 
 

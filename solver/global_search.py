@@ -273,7 +273,7 @@ def estimate_global(problem: Problem, model: RodModel) -> Result:
     else:
         fit = fit_support(model, best.s_mm, cs.friction, cs.sliding, 1, best.lin,
                           intervals=False)
-        result = result_from_fit(fit, model, "global", t0)
+        result = result_from_fit(fit, model, "global", t0, cs)
         result.constraint_violation = cs.violations(fit.s_mm, fit.forces_mN, fit.tangents)
     result.backend = "scip" if use_scip else "exact-search"
     lap_ms(stage, "fit", tic)

@@ -111,7 +111,7 @@ def finish(
             continue
     if fit is None:
         raise RuntimeError(f"{method}: no feasible support")
-    result = result_from_fit(fit, model, method, t0)
+    result = result_from_fit(fit, model, method, t0, cs)
     result.iterations = int(steps)
     result.constraint_violation = cs.violations(fit.s_mm, fit.forces_mN, fit.tangents)
     if timed_out:

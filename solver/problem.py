@@ -106,6 +106,8 @@ class Force:
     tangential_mN: float  # F . t, t pointing tip -> base
     ci95_mN: float  # half-width of the 95 % interval of the magnitude
     ci95_range_mN: tuple[float, float] | None = None  # the interval itself [lo, hi]
+    # 95 % interval [lo, hi] of s_mm (mm) when the position was estimated, else None
+    s_ci95_range_mm: tuple[float, float] | None = None
 
     @property
     def magnitude_mN(self) -> float:
@@ -122,6 +124,8 @@ class Force:
             "ci95_mN": float(self.ci95_mN),
             "ci95_range_mN": None if self.ci95_range_mN is None
             else [float(v) for v in self.ci95_range_mN],
+            "s_ci95_range_mm": None if self.s_ci95_range_mm is None
+            else [float(v) for v in self.s_ci95_range_mm],
         }
 
 

@@ -26,6 +26,10 @@ class FrameScore:
     n_true: int
     n_est: int
     time_ms: float = 0.0
+    # Per true force: 1.0 if the matched estimate's 95 % interval holds the truth, 0.0 if
+    # not, nan for a missed force or an estimate without that interval.
+    magnitude_covered: np.ndarray | None = None
+    position_covered: np.ndarray | None = None
 
     @property
     def count_right(self) -> bool:
@@ -39,6 +43,8 @@ def score_frame(
     f_est: np.ndarray,
     tangents_true: np.ndarray,
     time_ms: float = 0.0,
+    magnitude_ranges: np.ndarray | None = None,
+    position_ranges: np.ndarray | None = None,
 ) -> FrameScore:
     """Score one frame.
 
@@ -47,6 +53,9 @@ def score_frame(
     s_true : (K,) mm; f_true : (K, d) mN; s_est : (J,) mm; f_est : (J, d) mN
     tangents_true : (K, d) unit tangents at the true contacts, to split each error
         into normal and tangential parts.
+    magnitude_ranges, position_ranges : (J, 2) or None
+        The estimates' 95 % intervals [lo, hi] (mN, mm; rows of nan: none), to record
+        whether each matched truth lies inside.
     """
     s_true, s_est = np.asarray(s_true, float), np.asarray(s_est, float)
     f_true = np.asarray(f_true, float).reshape(len(s_true), -1)
@@ -61,6 +70,8 @@ def score_frame(
     fn_true = f_true - ft_true[:, None] * tangents_true
     nrm_err[:] = np.linalg.norm(fn_true, axis=1)
     tan_err[:] = np.abs(ft_true)
+    covered = {"mag": np.full(K, np.nan), "pos": np.full(K, np.nan)}
+    ranges = {"mag": magnitude_ranges, "pos": position_ranges}
     if K and len(s_est):
         rows, cols = linear_sum_assignment(np.abs(s_true[:, None] - s_est[None, :]))
         for k, j in zip(rows, cols, strict=True):
@@ -70,6 +81,10 @@ def score_frame(
             pos_err[k] = abs(s_est[j] - s_true[k])
             tan_err[k] = abs(diff @ t)
             nrm_err[k] = np.linalg.norm(diff - (diff @ t) * t)
+            for key, truth in (("mag", mag[k]), ("pos", s_true[k])):
+                if ranges[key] is not None and np.all(np.isfinite(ranges[key][j])):
+                    lo, hi = ranges[key][j]
+                    covered[key][k] = float(lo <= truth <= hi)
     return FrameScore(
         true_magnitude=mag,
         magnitude_error=mag_err,
@@ -80,6 +95,8 @@ def score_frame(
         n_true=K,
         n_est=len(s_est),
         time_ms=time_ms,
+        magnitude_covered=covered["mag"],
+        position_covered=covered["pos"],
     )
 
 
@@ -112,6 +129,22 @@ class Summary:
         """Mean over matched forces (mm); missed forces are counted by the count rate."""
         pos = self._cat("position_error")
         return float(np.nanmean(pos)) if np.any(np.isfinite(pos)) else float("nan")
+
+    def coverage(self, which: str = "position", count_right_only: bool = True
+                 ) -> tuple[int, int]:
+        """(covered, total) matched true forces inside their estimate's 95 % interval,
+        ``which`` = "position" or "magnitude", over the frames whose count is right (a
+        merged pair's estimate describes neither force) unless ``count_right_only`` is
+        False."""
+        hit = total = 0
+        for f in self.frames:
+            cov = getattr(f, f"{which}_covered")
+            if cov is None or (count_right_only and not f.count_right):
+                continue
+            ok = np.isfinite(cov)
+            hit += int(np.sum(cov[ok]))
+            total += int(np.sum(ok))
+        return hit, total
 
     def table(self) -> dict[str, np.ndarray]:
         """The paper's Table I rows: mean, min, Q1, median, Q3, max."""

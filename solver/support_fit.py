@@ -16,6 +16,7 @@ import numpy as np
 
 from constraints.friction import FrictionCone, SlidingDirection, tangential_normal
 from solver.model import Linearization, RodModel
+from solver.position_uncertainty import profiled_intervals
 from solver.qp import solve_small_qp
 from solver.uncertainty import magnitude_intervals, position_augmented
 
@@ -59,13 +60,19 @@ class SupportFit:
     # What the intervals were computed from: (Ar, yr, rows, sigma2), for
     # :meth:`with_estimated_positions`.
     interval_inputs: tuple | None = field(default=None, repr=False)
+    # 95 % interval [lo, hi] (K, 2) mm of each position, when the positions were estimated.
+    s_ci95_range_mm: np.ndarray | None = None
 
-    def with_estimated_positions(self, model: RodModel) -> SupportFit:
-        """The same fit with intervals that also profile out each contact's position.
+    def with_estimated_positions(
+        self, model: RodModel, search: tuple[float, float] | None = None
+    ) -> SupportFit:
+        """The same fit with intervals that also profile out each contact's position,
+        and an interval for each position (:mod:`solver.position_uncertainty`).
 
         For the search methods, whose positions are estimates too (see
         :func:`solver.uncertainty.position_augmented`); ``known`` keeps the intervals
-        at the given positions.
+        at the given positions. ``search`` (mm) is the range the positions were sought
+        in (default: the whole instrument); the position intervals are clipped to it.
         """
         if self.interval_inputs is None or len(self.s_mm) == 0:
             return self
@@ -73,8 +80,9 @@ class SupportFit:
         x = self.forces_mN.ravel()
         J = model.project(model.position_jacobian_s(self.lin, self.s_mm, self.forces_mN))
         H, g = position_augmented(Ar, yr, J)
-        ranges = magnitude_intervals(H, g, x, sigma2, rows)
-        return replace(self, ci95_range_mN=ranges)
+        where = search if search is not None else (0.0, float(model.s[-1]))
+        ranges, s_ranges = profiled_intervals(self.s_mm, H, g, x, sigma2, rows, where)
+        return replace(self, ci95_range_mN=ranges, s_ci95_range_mm=s_ranges)
 
     def ci95_magnitude(self) -> np.ndarray:
         """Half-width (K,) mN: the larger distance from the estimate to an interval end."""

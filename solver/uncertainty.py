@@ -96,19 +96,24 @@ def _extremes(P, S, x0, r2, c, N, b):
     return xc + step[:, None] * PNc, ok
 
 
-def interval(S, center, r2, c, G, h, A=None, b=None, P=None) -> tuple[float, float]:
+def interval(S, center, r2, c, G, h, A=None, b=None, P=None):
     """Range (lo, hi) of cᵀx over the ellipsoid {(x−center)ᵀS(x−center) ≤ r2},
     ``G x ≤ h`` and ``A x = b``. Returns (nan, nan) when the set is empty.
 
-    ``P`` = S⁻¹ (the covariance-like shape) may be given instead of inverting S: it is
-    all the closed form needs, and stays defined where S is singular.
+    ``c`` (d,) gives two floats; ``c`` (C, d), several objectives over the same set,
+    gives two arrays (C,), all ends solved in the same batches. ``P`` = S⁻¹ (the
+    covariance-like shape) may be given instead of inverting S: it is all the closed
+    form needs, and stays defined where S is singular.
 
     Exact: the extreme of a linear function over the ellipsoid cut by at most d of
     the half-spaces is reached with some subset of them active; every subset is
-    solved in closed form (:func:`_extremes`, both ends and all subsets of one size
+    solved in closed form (:func:`_extremes`, every end and all subsets of one size
     in one batch) and the best feasible one kept.
     """
     d = len(center)
+    c = np.asarray(c, float)
+    single = c.ndim == 1
+    c = c.reshape(-1, d)
     A = np.zeros((0, d)) if A is None else np.asarray(A, float).reshape(-1, d)
     b = np.zeros(0) if b is None else np.asarray(b, float).reshape(-1)
     G = np.asarray(G, float).reshape(-1, d)
@@ -116,16 +121,16 @@ def interval(S, center, r2, c, G, h, A=None, b=None, P=None) -> tuple[float, flo
     tol = 1e-7 * (1 + np.abs(center).max())
     P = np.linalg.inv(S) if P is None else np.asarray(P, float)
     P = 0.5 * (P + P.T)
-    signs = np.array([1.0, -1.0])
-    best = np.full(2, -np.inf)
-    todo = np.arange(2)
+    ends = np.concatenate([c, -c])  # maximize each: the his, then minus the los
+    best = np.full(len(ends), -np.inf)
+    todo = np.arange(len(ends))
     for m in range(0, min(len(G), d) + 1):
         if len(A) + m > d or len(todo) == 0:
-            break  # more independent equalities than unknowns, or both ends found
+            break  # more independent equalities than unknowns, or every end found
         combos = list(itertools.combinations(range(len(G)), m))
         act = np.array(combos, int).reshape(len(combos), m)
-        which = np.repeat(todo, len(act))  # (C,) index of the end (0: hi, 1: lo)
-        cs = signs[which, None] * c
+        which = np.repeat(todo, len(act))  # (C,) index of the end
+        cs = ends[which]
         if len(A) + m == 0:
             Pc = cs @ P
             q = np.sum(Pc * cs, axis=1)
@@ -142,10 +147,22 @@ def interval(S, center, r2, c, G, h, A=None, b=None, P=None) -> tuple[float, flo
         np.maximum.at(best, which, val)
         if m == 0:  # an end whose ellipsoid extreme is feasible is optimal there
             todo = np.flatnonzero(~np.isfinite(best))
-    hi, lo = best[0], -best[1]
-    if not np.isfinite(hi) or not np.isfinite(lo):
-        return float("nan"), float("nan")
-    return float(lo), float(hi)
+    hi, lo = best[:len(c)], -best[len(c):]
+    if not (np.all(np.isfinite(hi)) and np.all(np.isfinite(lo))):
+        lo, hi = np.full(len(c), np.nan), np.full(len(c), np.nan)
+    if single:
+        return float(lo[0]), float(hi[0])
+    return lo, hi
+
+
+def free_estimate(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H⁻¹, H⁻¹ g) of normal equations (p, p), (p,): the unconstrained estimate and its
+    covariance shape; a relative ridge of 1e-12 keeps a nearly unobservable tangential
+    part finite."""
+    n = len(g)
+    ridge = 1e-12 * max(np.trace(H) / n, 1e-300)
+    Hinv = np.linalg.pinv(H + ridge * np.eye(n))
+    return Hinv, Hinv @ g
 
 
 def magnitude_intervals(
@@ -170,10 +187,7 @@ def magnitude_intervals(
     if K == 0:
         return np.zeros((0, 2))
     d = len(x_hat) // K
-    n = len(g)
-    ridge = 1e-12 * max(np.trace(H) / n, 1e-300)
-    Hinv = np.linalg.pinv(H + ridge * np.eye(n))
-    x_free = Hinv @ g
+    Hinv, x_free = free_estimate(H, g)
     out = np.empty((K, 2))
     for k in range(K):
         sl = slice(k * d, (k + 1) * d)

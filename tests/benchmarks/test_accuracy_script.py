@@ -47,8 +47,10 @@ def test_known_report_has_table_one(accuracy, tmp_path, capsys):
     cells = [c.strip() for c in head.strip("|").split("|")]
     # known positions: count always right, no position error, 2 frames, none failed
     assert cells[5] == "100" and float(cells[4]) == 0.0
-    assert cells[7:] == ["2", "0"]
-    assert 0 < float(cells[6]) < 5000  # median ms per frame
+    # magnitude intervals are scored; positions were given, so they have none
+    assert 0 <= float(cells[6]) <= 100 and cells[7] == "–"
+    assert cells[9:] == ["2", "0"]
+    assert 0 < float(cells[8]) < 5000  # median ms per frame
     assert "no_such_method" in report and "not registered" in report
     records = json.loads((tmp_path / "accuracy.json").read_text())
     assert len(records) == 2 and {r["method"] for r in records} == {"known"}

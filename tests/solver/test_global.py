@@ -155,21 +155,6 @@ def _assert_below_the_noise(case, pts, res, score) -> None:
     assert drop < penalty, (drop, penalty, res.certificate["polished_rss_mm2"])
 
 
-def _interval_coverage(seen, results) -> tuple[int, int]:
-    """(covered, total) true magnitudes inside ci95_range_mN of the nearest estimated
-    force, over the frames whose count is right."""
-    hit = total = 0
-    for case, res in zip(seen, results, strict=True):
-        if len(res.forces) != len(case.true_s_mm):
-            continue
-        s_est = np.array([f.s_mm for f in res.forces])
-        for s_true, f_true in zip(case.true_s_mm, case.true_forces_mN, strict=True):
-            lo, hi = res.forces[int(np.argmin(np.abs(s_est - s_true)))].ci95_range_mN
-            hit += lo <= np.linalg.norm(f_true) <= hi
-            total += 1
-    return hit, total
-
-
 def test_accuracy_on_simulated_frames(cases) -> None:
     """Issue 4 targets on 40 frames with 1–2 forces (plain and soft-tip wire), up to 3
     forces allowed in the search.
@@ -191,13 +176,16 @@ def test_accuracy_on_simulated_frames(cases) -> None:
         for f in _accuracy(cases, family, 20, seed, seen, results, points).frames:
             summ.add(f)
     rate = summ.count_right_rate
-    hit, total = _interval_coverage(seen, results)
+    hit, total = summ.coverage("magnitude")
+    s_hit, s_total = summ.coverage("position")
     print(f"global 0.1 mm: count {rate:.2f}, position {summ.mean_position_error():.2f} mm, "
           f"rel >= 50 mN {summ.mean_relative_pct(50):.2f} %, "
-          f"|F| {summ.mean_magnitude_error():.2f} mN, ci95 covers {hit}/{total}")
+          f"|F| {summ.mean_magnitude_error():.2f} mN, ci95 covers {hit}/{total}, "
+          f"s_ci95 covers {s_hit}/{s_total}")
     # The 95 % intervals profile out the estimated positions; at fixed positions they
     # covered about half of the true magnitudes (55/107 on 80 frames).
     assert hit >= 0.85 * total
+    assert s_total >= 30 and s_hit >= 0.85 * s_total
     assert summ.mean_position_error() <= 2.0
     assert summ.mean_relative_pct(50.0) <= 7.0
     assert summ.mean_magnitude_error() <= 15.0

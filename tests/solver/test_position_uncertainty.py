@@ -1,0 +1,114 @@
+"""Position intervals (``s_ci95_range_mm``, solver/position_uncertainty.py).
+
+Their calibration on simulated frames is asserted with the accuracy test of ``global``
+(tests/solver/test_global.py); here: the block reduction against a conic solver on the
+full problem, and what the intervals look like on real fits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from solver.evaluation import run_case
+from solver.position_uncertainty import profiled_intervals
+from solver.uncertainty import CHI2_1_95
+
+
+def _random_problem(rng, K: int, d: int):
+    n = K * d + K
+    L = rng.normal(size=(n + 3, n))
+    H = L.T @ L + 10 ** rng.uniform(-3, -1) * np.eye(n)
+    g = rng.normal(size=n)
+    x_hat = np.linalg.solve(H, g)[:K * d] + rng.normal(scale=0.3, size=K * d)
+    rows = []
+    for k in range(K):
+        f = x_hat[k * d:(k + 1) * d]
+        G = rng.normal(size=(int(rng.integers(0, 3)), d))
+        h = G @ f + rng.uniform(0.0, 0.5, size=len(G))  # the estimate is feasible
+        rows.append((G, h, None, None))
+    return H, g, x_hat, rows
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_block_reduction_matches_a_conic_solver_on_the_full_problem(d) -> None:
+    """Each interval is the range of δs_k (and of ĉ·F_k, the magnitude) over the full
+    profile set, solved directly: {z : (z − z*)ᵀ H (z − z*) ≤ q_k + χ²₁ σ², force k's
+    rows}, every other force and shift free (z* the unconstrained optimum); CVXPY +
+    Clarabel, no Schur complement."""
+    import cvxpy as cp
+
+    rng = np.random.default_rng(11 + d)
+    sigma2 = 0.01
+    for _ in range(12):
+        K = int(rng.integers(1, 4))
+        H, g, x_hat, rows = _random_problem(rng, K, d)
+        s_hat = np.sort(rng.uniform(20.0, 120.0, K))
+        mags, pos = profiled_intervals(s_hat, H, g, x_hat, sigma2, rows, (-1e9, 1e9))
+        z_star = np.linalg.solve(H, g)
+        for k in range(K):
+            idx = np.r_[k * d:(k + 1) * d, K * d + k]
+            S = np.linalg.inv(np.linalg.inv(H)[np.ix_(idx, idx)])
+            f_hat = x_hat[k * d:(k + 1) * d]
+            e = np.r_[f_hat, 0.0] - z_star[idx]
+            bound = e @ S @ e + CHI2_1_95 * sigma2
+            z = cp.Variable(len(g))
+            G, h, _, _ = rows[k]
+            cons = [cp.quad_form(z - z_star, cp.psd_wrap(H)) <= bound]
+            cons += [G @ z[k * d:(k + 1) * d] <= h] if len(G) else []
+            c_hat = f_hat / np.linalg.norm(f_hat)
+            for got, objective, offset in ((pos[k], z[K * d + k], s_hat[k]),
+                                           (mags[k], c_hat @ z[k * d:(k + 1) * d], 0.0)):
+                ends = []
+                for sense in (cp.Minimize, cp.Maximize):
+                    prob = cp.Problem(sense(objective), cons)
+                    prob.solve(solver=cp.CLARABEL)
+                    assert prob.status == "optimal"
+                    ends.append(offset + prob.value)
+                if offset == 0.0:  # a magnitude is never reported below zero
+                    ends = [max(v, 0.0) for v in ends]
+                tol = 1e-5 * max(1.0, ends[1] - ends[0])
+                assert abs(got[0] - ends[0]) < tol and abs(got[1] - ends[1]) < tol
+
+
+def test_unconstrained_interval_is_the_profile_quadratic() -> None:
+    """No rows and the estimate at the optimum: ŝ ± sqrt(χ²₁ σ² (H⁻¹)_ss)."""
+    rng = np.random.default_rng(3)
+    K, d = 2, 2
+    H, _, _, _ = _random_problem(rng, K, d)
+    z = np.r_[rng.normal(size=K * d), np.zeros(K)]
+    g = H @ z
+    rows = [(np.zeros((0, d)), np.zeros(0), None, None)] * K
+    s_hat = np.array([30.0, 80.0])
+    got = profiled_intervals(s_hat, H, g, z[:K * d], 0.04, rows, (0.0, 200.0))[1]
+    half = np.sqrt(CHI2_1_95 * 0.04 * np.diag(np.linalg.inv(H))[K * d:])
+    assert np.allclose(got, np.stack([s_hat - half, s_hat + half], 1), rtol=1e-9)
+
+
+def test_intervals_are_clipped_to_the_search_range() -> None:
+    rng = np.random.default_rng(5)
+    H, g, x_hat, rows = _random_problem(rng, 1, 2)
+    got = profiled_intervals(np.array([1.0]), H * 1e-6, g * 1e-6, x_hat, 1.0, rows,
+                           (0.0, 9.0))[1]
+    assert got[0, 0] == 0.0 and got[0, 1] <= 9.0
+
+
+def test_search_methods_report_intervals_and_known_does_not(cases) -> None:
+    """On a simulated two-force frame each estimated position lies in its interval and
+    the intervals lie in the search range; with a fifth of the noise every interval is
+    at most half as wide (the width follows σ); ``known`` was given the positions and
+    has none."""
+    case = cases(77, 12, "planar", 2)[8]  # 13 and 90 mN, 32 mm apart
+    unit = np.random.default_rng(78).normal(size=case.sim.points_mm.shape)
+    for method in ("global", "convex", "paper"):
+        widths = {}
+        for sigma in (0.1, 0.02):
+            res, score = run_case(case, case.sim.points_mm + sigma * unit, method=method)
+            assert score.count_right, (method, sigma)
+            for f in res.forces:
+                lo, hi = f.s_ci95_range_mm
+                assert 0.0 <= lo <= f.s_mm <= hi <= case.sim.s_mm[-1] - 10.0 + 1e-9, method
+            widths[sigma] = np.array([np.ptp(f.s_ci95_range_mm) for f in res.forces])
+        assert np.all(widths[0.02] <= 0.5 * widths[0.1]), (method, widths)
+    known, _ = run_case(case, case.sim.points_mm + 0.1 * unit, method="known")
+    assert all(f.s_ci95_range_mm is None for f in known.forces)
