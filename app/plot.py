@@ -3,7 +3,8 @@
 The top panel shows the measured centerline, the model's fitted shape, the tip and
 base, and one arrow per force (pointing at the contact: it is the push of the
 surroundings on the instrument), its length proportional to the magnitude and its label
-giving magnitude (mN) with its 95 % interval, and position s (mm from the tip). 3D
+giving magnitude (mN) with its 95 % interval, and position s (mm from the tip) with its
+95 % interval, which is also drawn as a band along the fitted shape. 3D
 frames are drawn in the plane of their two largest principal directions, with a side
 view (largest and smallest) below it, both at equal scale so directions are true.
 The bottom panel shows the fit residual along s: 0.1 mm of misfit is invisible on a
@@ -74,7 +75,11 @@ def _label(force, k: int) -> str:
         ci = f"95 %: {lo:.1f}–{hi:.1f} mN"
     else:
         ci = f"± {force.ci95_mN:.1f} mN (95 %)"
-    return f"F{k + 1}: {force.magnitude_mN:.1f} mN\n{ci}\ns = {force.s_mm:.1f} mm"
+    where = f"s = {force.s_mm:.1f} mm"
+    if force.s_ci95_range_mm is not None:
+        lo, hi = force.s_ci95_range_mm
+        where += f" (95 %: {lo:.1f}–{hi:.1f})"
+    return f"F{k + 1}: {force.magnitude_mN:.1f} mN\n{ci}\n{where}"
 
 
 def _declutter(ax, texts) -> None:
@@ -154,6 +159,23 @@ def _view_extent(m, geometries, min_len) -> np.ndarray:
     return np.vstack(pts)
 
 
+def _interval_segments(result: Result, curve: np.ndarray) -> list[np.ndarray]:
+    """The stretch of ``curve`` (n, d) inside each force's 95 % interval of s, (m, d) each,
+    for the forces whose positions were estimated."""
+    s = (np.asarray(result.s_nodes_mm, float)
+         if result.s_nodes_mm is not None and len(result.s_nodes_mm) == len(curve)
+         else _arclength(curve))
+    out = []
+    for force in result.forces:
+        if force.s_ci95_range_mm is None:
+            continue
+        lo, hi = force.s_ci95_range_mm
+        grid = np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / 0.5)) + 1))
+        out.append(np.stack([np.interp(grid, s, curve[:, j]) for j in range(curve.shape[1])],
+                            1))
+    return out
+
+
 def _forces_as_dicts(result: Result) -> list[dict]:
     return [{"force_mN": f.force_mN, "position_mm": f.position_mm, "obj": f}
             for f in result.forces]
@@ -225,6 +247,9 @@ def plot_frame(
                     zorder=2)
         ax.plot(*m[0], "o", color="k", ms=5, label="tip (s = 0)", zorder=3)
         ax.plot(*m[-1], "s", color="k", ms=4, mfc="white", label="base", zorder=3)
+        for seg in _interval_segments(result, fitted if fitted is not None else pts):
+            ax.plot(*(seg @ P).T, "-", lw=6, color=FORCE_COLOR, alpha=0.25,
+                    solid_capstyle="butt", zorder=2)
         _draw_arrows(ax, g_true, true_forces, min_len, TRUTH_COLOR, False, "--")
         texts = _draw_arrows(ax, g_est, forces, min_len, FORCE_COLOR, ax is axes[0])
         ax.update_datalim(ext)
@@ -291,6 +316,9 @@ def _residual_panel(ax, pts: np.ndarray, fitted: np.ndarray, result: Result) -> 
             ax.axhline(sig * np.sqrt(3), color="tab:blue", lw=0.9, ls=":",
                        label=f"σ√3, σ = {sig:.3f} mm estimated noise")
     for k, force in enumerate(result.forces):
+        if force.s_ci95_range_mm is not None:
+            ax.axvspan(*force.s_ci95_range_mm, color=FORCE_COLOR, alpha=0.1, lw=0,
+                       label="95 % interval of s" if k == 0 else None)
         ax.axvline(force.s_mm, color=FORCE_COLOR, lw=0.9, ls="--")
         ax.text(force.s_mm, 1.0, f"F{k + 1}", color=FORCE_COLOR, fontsize=7, ha="center",
                 va="bottom", transform=ax.get_xaxis_transform(), clip_on=False)

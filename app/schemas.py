@@ -309,15 +309,24 @@ class EstimateRequest(FrameSettings):
 
 
 class ForceOut(BaseModel):
-    s_mm: float
-    position_mm: list[float]
-    force_mN: list[float]
-    magnitude_mN: float
-    normal_mN: float
-    tangential_mN: float
-    ci95_mN: float
-    ci95_range_mN: list[float] | None = None
-    s_ci95_range_mm: list[float] | None = None
+    """One contact force: the surroundings acting on the instrument."""
+
+    s_mm: float = Field(..., description="Arclength of the contact from the tip (mm)")
+    position_mm: list[float] = Field(..., description="Contact point on the fitted shape "
+                                     "(mm, the input's frame), d values")
+    force_mN: list[float] = Field(..., description="Force vector (mN, the input's frame)")
+    magnitude_mN: float = Field(..., description="|force_mN| (mN)")
+    normal_mN: float = Field(..., description="Normal part (mN): 2D signed along "
+                             "n = R(+90°) t, 3D its magnitude")
+    tangential_mN: float = Field(..., description="Tangential part F·t (mN), t pointing "
+                                 "from the tip towards the base")
+    ci95_mN: float = Field(..., description="Larger half-width of ci95_range_mN (mN)")
+    ci95_range_mN: list[float] | None = Field(
+        None, description="95 % interval [lo, hi] of the magnitude (mN), profile "
+        "likelihood with friction; positions profiled out when they were estimated")
+    s_ci95_range_mm: list[float] | None = Field(
+        None, description="95 % interval [lo, hi] of s_mm (mm) when the position was "
+        "estimated (convex, paper, global); null for known positions")
 
 
 class FitOut(BaseModel):

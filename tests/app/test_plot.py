@@ -66,3 +66,24 @@ def test_cli_plot_writes_png(cases, tmp_path, capsys):
     assert cli_main(["plot", str(src), "-o", str(out)]) == 0
     assert str(out) in capsys.readouterr().out
     assert _red_pixels(_check_png(out)) > 200
+
+
+def test_estimated_positions_show_their_interval(cases):
+    """A search method's force is labelled with its position interval, and the stretch
+    of the shape inside it is the one drawn as a band (ends at lo and hi)."""
+    from app.plot import _interval_segments, _label
+
+    case = cases(5, 1, "planar")[0]
+    pts = case.noisy_points(0.1, np.random.default_rng(5))
+    result = estimate(problem_from_case(case, pts, method="global"))
+    assert result.forces
+    segments = _interval_segments(result, result.fitted_points_mm)
+    assert len(segments) == len(result.forces)
+    s = np.asarray(result.s_nodes_mm)
+    for force, seg in zip(result.forces, segments, strict=True):
+        lo, hi = force.s_ci95_range_mm
+        assert f"(95 %: {lo:.1f}–{hi:.1f})" in _label(force, 0)
+        ends = [np.interp(v, s, result.fitted_points_mm[:, 0]) for v in (lo, hi)]
+        assert np.allclose(seg[[0, -1], 0], ends)
+        length = np.sum(np.linalg.norm(np.diff(seg, axis=0), axis=1))
+        assert abs(length - (hi - lo)) < 0.02 * (hi - lo) + 0.05  # arclength ≈ hi − lo
