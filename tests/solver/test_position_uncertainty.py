@@ -112,3 +112,25 @@ def test_search_methods_report_intervals_and_known_does_not(cases) -> None:
         assert np.all(widths[0.02] <= 0.5 * widths[0.1]), (method, widths)
     known, _ = run_case(case, case.sim.points_mm + 0.1 * unit, method="known")
     assert all(f.s_ci95_range_mm is None for f in known.forces)
+
+
+def test_intervals_follow_the_shape_not_the_frame(cases) -> None:
+    """A rigid motion of the input (free anchor) leaves every estimated position and its
+    interval where it was: to rounding, and to the re-linearization's stopping tolerance
+    (1e-4 mN), which moves the ends by ~1e-5 mm."""
+    from dataclasses import replace
+
+    from solver.estimate import estimate
+    from solver.evaluation import problem_from_case
+
+    case = cases(77, 12, "planar", 2)[8]
+    pts = case.noisy_points(0.1, np.random.default_rng(79))
+    c, s = np.cos(2.1), np.sin(2.1)
+    R = np.array([[c, -s], [s, c]])
+    problem = problem_from_case(case, pts, method="global")
+    base = estimate(problem)
+    moved = estimate(replace(problem, points_mm=pts @ R.T + np.array([40.0, -300.0])))
+    assert len(base.forces) == len(moved.forces) == 2
+    for a, b in zip(base.forces, moved.forces, strict=True):
+        assert abs(a.s_mm - b.s_mm) < 1e-6
+        np.testing.assert_allclose(a.s_ci95_range_mm, b.s_ci95_range_mm, atol=1e-3)
