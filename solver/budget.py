@@ -32,7 +32,7 @@ MAX_TRIPLES = 10_000_000
 # Unit costs (ms) measured on one core of the 2-core CI machine (benchmarks/speed_*.py
 # and the M-sweep in the commit that added this module), rounded up.
 MS_PER_GRAM_ENTRY = 4.5e-8  # per n·d·(M·d)²
-MS_PER_PAIR = 1.5e-3  # global's pair bound passes (3 for pairs, 1 begun for triples), M ≈ 1000
+MS_PER_PAIR = 1.0e-3  # global's pair bound passes (1 for pairs, 1 begun for triples), M ≈ 1000
 MS_PER_FACTOR_FLOP = 2.5e-7  # convex's Cholesky and solves, per (M·d)³ / 3
 
 

@@ -246,6 +246,24 @@ class BoundSystem:
     scale: float  # median normal diagonal of the local Gram (mm²/mN²)
 
 
+def support_values(bs: BoundSystem, yy: float, supports: np.ndarray) -> np.ndarray:
+    """Unconstrained residual (N,) on ``bs`` of each support (N, K), one small solve per
+    support: what :func:`enumerate_unconstrained` gives for them, for a few supports
+    rather than all. −inf (no information) where the sub-Gram is not safely positive
+    definite: smallest eigenvalue ≤ ``PIVOT_TOL`` × its largest diagonal entry."""
+    N = len(supports)
+    if N == 0:
+        return np.zeros(0)
+    de = bs.d_eff
+    cols = (supports[:, :, None] * de + np.arange(de)).reshape(N, -1)
+    Hs = bs.H[cols[:, :, None], cols[:, None, :]]
+    w, V = np.linalg.eigh(Hs)
+    ok = w[:, 0] > PIVOT_TOL * np.max(np.diagonal(Hs, axis1=1, axis2=2), axis=1)
+    proj = np.einsum("npq,np->nq", V, bs.g[cols])
+    drop = np.sum(proj**2 / np.where(ok[:, None], w, 1.0), axis=1)
+    return np.where(ok, yy - drop, -np.inf)
+
+
 @dataclass
 class LocalGram:
     """The grid Gram in each candidate's local frame (tangential part first).

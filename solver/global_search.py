@@ -63,8 +63,11 @@ from solver.support_search import SizeOutcome, enumerate_bounds, search_size
 MAX_FORCES = 3
 # Measured per-unit costs (ms) on one core, used only to predict the work.
 _MS_PER_DESIGN_ENTRY = 1.5e-5  # per node x candidate x d²: design, projection, Gram
-_MS_PER_PAIR = 2.0e-4  # three bound passes and the exact solves, 2D
-_MS_PER_TRIPLE = 4.5e-4
+# One bulk bound pass, the open supports' tighter bounds and the exact solves, 2D;
+# measured (benchmarks in the commit that set them) 3.2e-4 ms per pair at M = 191 and
+# 4.5e-4 at M = 951, 2.4e-4 per triple at M = 191 (3D: 5.7e-4, under the (d/2)³ scaling).
+_MS_PER_PAIR = 3.5e-4
+_MS_PER_TRIPLE = 2.5e-4
 _MS_FIXED = 12.0  # model, polish and final fit
 POLISH_BAND = 0.5
 """In count penalties τ (≈ 11.6 σ² in 2D): polishing (off the grid, re-linearized) moved a
@@ -89,7 +92,7 @@ def _n_supports(M: int, K: int, gap_cells: int) -> int:
 def estimate_work_ms(n_nodes: int, d: int, s_grid: np.ndarray, cs: ConstraintSet) -> float:
     """Predicted time (ms) of the exact search and its polish, from measured unit costs
     (one core): design and Gram per node·candidate·d², bounds per pair and per triple
-    (three passes, ∝ d³), a fixed part for the polish and the final fit."""
+    (∝ d³), a fixed part for the polish and the final fit."""
     M = len(s_grid)
     gap = _gap_cells(s_grid, cs)
     ks = set(cs.count.sizes())
@@ -182,7 +185,7 @@ def _search_exact(gs, cs, sizes, deadline, sigma_mm, model, tau) -> tuple[dict, 
             out = search_size(gs, K, cs, bounds[K], deadline, cutoff(K))
             if out is not None:
                 outcomes[K] = out
-            elif not bounds[K][0].complete:
+            elif not bounds[K].en.complete:
                 return outcomes, True  # cut before any support of this size was seen
     return outcomes, False
 

@@ -89,7 +89,8 @@ def build_grid_system(
     """:meth:`solver.grid.GridSystem.build` with :func:`grid_design` for the design."""
     lin = lin or model.first_linearization()
     s_mm = np.asarray(s_mm, dtype=float)
-    Ar = model.project(grid_design(model, lin, s_mm))
+    Ar = grid_design(model, lin, s_mm)
+    Ar -= model.Q @ (model.Q.T @ Ar)  # model.project, in place: Ar is ~2.4 MB
     yr = model.project(model.y - model.offset(lin))
     H = Ar.T @ Ar
     g = Ar.T @ yr

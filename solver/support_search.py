@@ -4,16 +4,18 @@ For K forces (≤ 3) the search finds the support — K grid candidates at least
 ``Δs_min`` apart — whose constrained residual (friction, sliding) is smallest, and
 proves it:
 
-1. Every feasible support gets an upper bound (the exact residual with purely normal
-   forces, which satisfy every friction and sliding rule) and a lower bound (the
-   unconstrained residual on a Lagrangian Gram, valid by weak duality), both for all
-   supports at once (:mod:`solver.exact_supports`).
-2. The best upper bounds seed the incumbent: those supports are solved exactly
+1. Every feasible support gets a lower bound (the unconstrained residual on a
+   Lagrangian Gram, valid by weak duality), all supports at once
+   (:mod:`solver.exact_supports`).
+2. The supports with the lowest bounds get an upper bound (the exact residual with
+   purely normal forces, which satisfy every friction and sliding rule); the best of
+   them seed the incumbent: those supports are solved exactly
    (:func:`solver.support_qp.constrained_batch`).
-3. Supports whose lower bound beats the incumbent get a tighter bound of their own
-   (:func:`solver.exact_supports.dual_bounds`); those still below are solved exactly in
-   increasing order of their bound, until the next bound reaches the incumbent: every
-   support left has a bound ≥ incumbent, so none can beat it.
+3. Supports whose lower bound beats the incumbent get tighter bounds of their own (the
+   Lagrangian with other multipliers, then :func:`solver.exact_supports.dual_bounds`);
+   those still below are solved exactly in increasing order of their bound, until the
+   next bound reaches the incumbent: every support left has a bound ≥ incumbent, so none
+   can beat it.
 
 Bounds of one size say nothing about another (adding a force can only lower the
 residual), so each size is searched on its own bounds. A support is pruned only when
@@ -30,17 +32,39 @@ import numpy as np
 
 from constraints import ConstraintSet
 from solver.exact_supports import (
+    BoundSystem,
     Enumeration,
     LocalGram,
     bound_system,
     dual_bounds,
     enumerate_unconstrained,
+    support_values,
 )
 from solver.grid import GridSystem
 from solver.support_qp import BatchSolution, constrained_batch
 
 STAGE1_RHOS = (3e-6, 1e-4)
-"""Relative Lagrange multipliers of the bulk bound (see exact_supports.bound_system)."""
+"""Relative Lagrange multipliers of the Lagrangian bound (see exact_supports.bound_system):
+the first for every support at once, the others for the supports it leaves open."""
+SEED_POOL = 256
+"""Supports with the lowest lower bounds whose normal-forces-only residual is computed to
+pick the seeds of the incumbent."""
+
+
+@dataclass
+class SizeBounds:
+    """What :func:`search_size` starts from for one size.
+
+    ``en``: every support's bulk lower bound; ``ub``: every support's achieved upper
+    bound, or None; then ``refine``: further bound systems, applied to the supports the
+    bulk bound leaves open, and ``seeder``: the normal-forces-only system whose residuals
+    (achieved values) rank the seeds when ``ub`` is None.
+    """
+
+    en: Enumeration
+    ub: np.ndarray | None
+    refine: tuple[BoundSystem, ...] = ()
+    seeder: BoundSystem | None = None
 
 
 @dataclass
@@ -104,38 +128,34 @@ class _Batch:
 def enumerate_bounds(
     gs: GridSystem, cs: ConstraintSet, sizes: tuple[int, ...], local: LocalGram,
     expired=None,
-) -> dict[int, tuple[Enumeration, np.ndarray]]:
-    """For each size: every support's lower bound (an :class:`Enumeration`) and upper
-    bound (the exact residual with normal forces only, −inf where not trusted).
+) -> dict[int, SizeBounds]:
+    """For each size: every support's lower bound (an :class:`Enumeration`) and what
+    tightens it and seeds the search (:class:`SizeBounds`).
 
     Normal parts only (F_t = 0) satisfy friction and every sliding rule, so those
     residuals are achieved values; with F_t = 0 imposed (sliding "none", μ = 0) they
-    are exact and serve as the bound too. Otherwise the bound is the larger of two
-    Lagrangian passes (:data:`STAGE1_RHOS`): the best multiplier differs between frames.
+    are exact and serve as the bound too. Otherwise the bound is a Lagrangian one, with
+    the first multiplier of :data:`STAGE1_RHOS` for all supports at once; the others
+    (the best multiplier differs between frames) are applied by :func:`search_size` to
+    the few supports the first leaves open, and the normal-forces-only residuals are
+    computed only for the seeds' candidates: on a 3D frame's 862 752 triples a bulk pass
+    costs 160 ms (normal only) and 380 ms (Lagrangian), and after the first pass a few
+    hundred supports remain open.
     """
     mu = cs.friction.mu
     no_tan = cs.sliding.sliding == "none" or mu == 0
     spacing = cs.spacing.min_spacing_mm
     nb = bound_system(local, mu, True)
-    upper = enumerate_unconstrained(nb.H, nb.g, gs.yy, gs.s_mm, nb.d_eff, sizes, spacing,
-                                    expired)
     if no_tan:
-        return {K: (e, e.rss) for K, e in upper.items()}
-    lower: dict[int, Enumeration] = {}
-    for rho in STAGE1_RHOS if mu else STAGE1_RHOS[:1]:
-        bs = bound_system(local, mu, False, rho)
-        for K, e in enumerate_unconstrained(bs.H, bs.g, gs.yy, gs.s_mm, bs.d_eff, sizes,
-                                            spacing, expired).items():
-            if K not in lower:
-                lower[K] = e
-            elif e.complete and len(e.rss) == len(lower[K].rss):
-                lower[K].rss = np.maximum(lower[K].rss, e.rss)
-    out = {}
-    for K, e in lower.items():
-        ub = upper[K].rss if len(upper[K].rss) == len(e.rss) else np.full(len(e.rss), -np.inf)
-        e.complete &= upper[K].complete
-        out[K] = (e, ub)
-    return out
+        upper = enumerate_unconstrained(nb.H, nb.g, gs.yy, gs.s_mm, nb.d_eff, sizes, spacing,
+                                        expired)
+        return {K: SizeBounds(e, e.rss) for K, e in upper.items()}
+    rhos = STAGE1_RHOS if mu else STAGE1_RHOS[:1]
+    bs = bound_system(local, mu, False, rhos[0])
+    refine = tuple(bound_system(local, mu, False, rho) for rho in rhos[1:])
+    lower = enumerate_unconstrained(bs.H, bs.g, gs.yy, gs.s_mm, bs.d_eff, sizes, spacing,
+                                    expired)
+    return {K: SizeBounds(e, None, refine, nb) for K, e in lower.items()}
 
 
 def search_size(
@@ -155,7 +175,7 @@ def search_size(
         return SizeOutcome(0, np.zeros(0, int), gs.yy, np.zeros(0), gs.yy, 1, 1, True, True)
     mu = cs.friction.mu
     no_tan = cs.sliding.sliding == "none" or mu == 0
-    en, ub = bounds
+    en = bounds.en
     N = len(en.rss)
     if N == 0:
         return None
@@ -165,14 +185,7 @@ def search_size(
     solver = _Batch(gs)
     best = _Incumbent()
     lb = en.rss.copy()
-    # −inf marks a value too ill-conditioned to trust: no information.
-    fin = np.flatnonzero(np.isfinite(ub))
-    if len(fin) == 0:
-        fin = np.flatnonzero(np.isfinite(lb))
-    key = ub if len(np.flatnonzero(np.isfinite(ub))) else lb
-    seed = fin if len(fin) <= 16 else fin[np.argpartition(key[fin], 15)[:16]]
-    if len(seed) == 0:
-        seed = np.arange(min(N, 16))
+    seed = _seeds(gs, en, lb, bounds)
     best.update(seed, solver.solve(en.supports[seed], cs), gs.yy)
 
     def threshold() -> float:
@@ -182,7 +195,15 @@ def search_size(
     open_[seed] = False
     pool = np.flatnonzero(open_)
     complete, examined = en.complete, len(seed)
-    if mu and not no_tan and len(pool):
+    for bs in bounds.refine:  # the other Lagrange multipliers, on the open supports
+        for c0 in range(0, len(pool), 4096):
+            if expired is not None and expired():
+                complete = False
+                break
+            idx = pool[c0 : c0 + 4096]
+            lb[idx] = np.maximum(lb[idx], support_values(bs, gs.yy, en.supports[idx]))
+        pool = pool[lb[pool] < threshold()]
+    if complete and mu and not no_tan and len(pool):
         # Second bound, per support: the best Lagrange multiplier on a grid.
         for c0 in range(0, len(pool), 4096):
             if expired is not None and expired():
@@ -214,6 +235,26 @@ def search_size(
         bound = min(bound, en.rest_bound)
     return SizeOutcome(K, en.supports[best.index], best.rss, best.x, bound, N, examined,
                        complete, best.exact, excluded=best.rss >= cutoff)
+
+
+def _seeds(gs: GridSystem, en: Enumeration, lb: np.ndarray, bounds: SizeBounds
+           ) -> np.ndarray:
+    """Up to 16 supports to solve first: the best achieved upper bounds, among all
+    supports (``bounds.ub``) or among the :data:`SEED_POOL` lowest lower bounds."""
+    # −inf marks a value too ill-conditioned to trust: no information.
+    fin = np.flatnonzero(np.isfinite(lb))
+    if bounds.ub is not None and np.any(np.isfinite(bounds.ub)):
+        fin, key = np.flatnonzero(np.isfinite(bounds.ub)), bounds.ub
+    elif bounds.seeder is not None and len(fin):
+        if len(fin) > SEED_POOL:
+            fin = fin[np.argpartition(lb[fin], SEED_POOL - 1)[:SEED_POOL]]
+        vals = support_values(bounds.seeder, gs.yy, en.supports[fin])
+        key = np.full(len(lb), np.inf)
+        key[fin] = np.where(np.isfinite(vals), vals, np.inf)
+    else:
+        key = lb
+    seed = fin if len(fin) <= 16 else fin[np.argpartition(key[fin], 15)[:16]]
+    return seed if len(seed) else np.arange(min(len(lb), 16))
 
 
 @dataclass
