@@ -226,7 +226,7 @@ def headline_table(cells: dict[str, Cell]) -> str:
     """Markdown: one row per method, the compact numbers of DESIGN §1 and §4."""
     lines = [
         "| method | rel. error ≥ 50 mN (%) | rel. error all (%) | mean abs. error (mN) | "
-        "mean position error (mm) | count right (%) | |F| 95 % covers (%) | "
+        "mean position error (mm) | count right (%) | magnitude 95 % covers (%) | "
         "s 95 % covers (%) | median ms/frame | frames | failed |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
