@@ -28,14 +28,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from constraints.friction import SlidingDirection
+from solver.multipliers import best_multipliers
 from solver.support_qp import block_frames, local_frames, solve_faces
 
 PIVOT_TOL = 1e-8
 """Relative pivot below which a Schur complement is treated as singular (its bound is
 -inf): rounding then stays below 1e-8 of the residual scale, the pruning margin."""
-LAMBDA_GRID = (1e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2)
+LAMBDA_GRID = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2)
 """Multipliers λ (relative to the median normal diagonal) tried per support by
-:func:`dual_bounds`; every λ ≥ 0 gives a valid bound, the best one is kept."""
+:func:`dual_bounds`; every λ ≥ 0 gives a valid bound, the best one is kept. The small
+ones matter with a known anchor, where the tangential parts are observable: there the
+best multipliers were 1e-11–1e-6, and from 1e-6 up 15 % of a frame's open three-force
+supports had no positive definite Lagrangian at all (bound −inf)."""
 
 
 # -- closed-form small symmetric algebra on (d, d, ...) "structure of arrays" ----------
@@ -249,19 +253,15 @@ class BoundSystem:
 def support_values(bs: BoundSystem, yy: float, supports: np.ndarray) -> np.ndarray:
     """Unconstrained residual (N,) on ``bs`` of each support (N, K), one small solve per
     support: what :func:`enumerate_unconstrained` gives for them, for a few supports
-    rather than all. −inf (no information) where the sub-Gram is not safely positive
-    definite: smallest eigenvalue ≤ ``PIVOT_TOL`` × its largest diagonal entry."""
+    rather than all. −inf (no information) where a Cholesky pivot of the sub-Gram falls
+    below ``PIVOT_TOL`` of its diagonal entry, the test of the bulk pass."""
     N = len(supports)
     if N == 0:
         return np.zeros(0)
     de = bs.d_eff
     cols = (supports[:, :, None] * de + np.arange(de)).reshape(N, -1)
-    Hs = bs.H[cols[:, :, None], cols[:, None, :]]
-    w, V = np.linalg.eigh(Hs)
-    ok = w[:, 0] > PIVOT_TOL * np.max(np.diagonal(Hs, axis1=1, axis2=2), axis=1)
-    proj = np.einsum("npq,np->nq", V, bs.g[cols])
-    drop = np.sum(proj**2 / np.where(ok[:, None], w, 1.0), axis=1)
-    return np.where(ok, yy - drop, -np.inf)
+    val, _ = _cholesky_value(bs.H[cols[:, :, None], cols[:, None, :]], bs.g[cols])
+    return yy + 2.0 * val
 
 
 @dataclass
@@ -319,14 +319,17 @@ def bound_system(
 def dual_bounds(
     Hs: np.ndarray, gs: np.ndarray, tangents: np.ndarray, mu: float,
     sliding: SlidingDirection, rhos: tuple[float, ...] = LAMBDA_GRID,
+    per_force: bool = False,
 ) -> np.ndarray:
     """Per-support lower bound (B,) of ``min ½xᵀHx − gᵀx`` under friction and sliding.
 
-    The Lagrangian ``½xᵀ(H + λD)x − gᵀx`` with ``D = blockdiag(ν_k (t tᵀ − μ² P⊥))``
-    (ν_k the mean normal diagonal of force k; one multiplier per force is allowed by
-    weak duality) is ≤ the objective on the friction set for every λ ≥ 0. The best λ
-    of a grid is kept (a λ at which ``H + λD`` is not positive definite is skipped),
-    and the Lagrangian is then minimized exactly over the sliding rule's half-spaces
+    The Lagrangian ``½xᵀ(H + Σ λ_k D_k)x − gᵀx`` with ``D_k = ν_k (t tᵀ − μ² P⊥)`` on
+    force k's block (ν_k its mean normal diagonal) is ≤ the objective on the friction
+    set for every λ ≥ 0 (weak duality). The best common λ of a grid is found first (a λ
+    at which the Gram is not positive definite is skipped), then with ``per_force`` one
+    λ per force from there (:func:`solver.multipliers.best_multipliers`, ~3× the cost:
+    for the supports the common one leaves open), and the Lagrangian is then
+    minimized exactly over the sliding rule's half-spaces
     (``sign · F_t ≥ 0``, the convex hull of the friction set for each sign), by the
     face enumeration of :func:`constrained_batch` without the friction rows.
     Parameters as :func:`constrained_batch`.
@@ -347,9 +350,21 @@ def dual_bounds(
         better = ok & (val > best)
         best = np.where(better, val, best)
         best_rho = np.where(better, rho, best_rho)
+    W = np.zeros((B, K, K * d))
+    for k in range(K):
+        W[:, k, k * d:(k + 1) * d] = w[:, k * d:(k + 1) * d]
+    better = np.zeros(B, dtype=bool)
+    rho_k = np.zeros((B, K))
+    if per_force and K > 1:  # then one multiplier per force, from the best common one
+        rho0 = np.repeat(np.where(np.isfinite(best_rho), best_rho, 0.0)[:, None], K, axis=1)
+        q, rho_k = best_multipliers(Hl, gl, W, rho0, PIVOT_TOL)
+        better = q > best
+        best = np.where(better, q, best)
     has = np.isfinite(best)
     if np.any(has):
-        Hb = Hl[has] + eye * (best_rho[has, None] * w[has])[:, None, :]
+        common = np.repeat(np.nan_to_num(best_rho)[:, None], K, axis=1)
+        rho_b = np.where(better[:, None], rho_k, common)[has]
+        Hb = Hl[has] + np.einsum("bkn,bk->bn", W[has], rho_b)[:, None, :] * eye
         hull, _, _ = solve_faces(Hb, gl[has], K, d, None, sliding.signs(), False)
         best[has] = np.maximum(best[has], hull)
     return best

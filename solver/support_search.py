@@ -43,10 +43,10 @@ from solver.exact_supports import (
 from solver.grid import GridSystem
 from solver.support_qp import BatchSolution, constrained_batch
 
-STAGE1_RHOS = (3e-6, 1e-4)
+STAGE1_RHOS = (3e-6, 1e-4, 1e-8)
 """Relative Lagrange multipliers of the Lagrangian bound (see exact_supports.bound_system):
 the first for every support at once, the others for the supports it leaves open."""
-SEED_POOL = 256
+SEED_POOL = 4096
 """Supports with the lowest lower bounds whose normal-forces-only residual is computed to
 pick the seeds of the incumbent."""
 
@@ -212,6 +212,17 @@ def search_size(
             idx = pool[c0 : c0 + 4096]
             Hs, g_s, tg = solver.gather(en.supports[idx])
             lb[idx] = np.maximum(lb[idx], gs.yy + 2.0 * dual_bounds(Hs, g_s, tg, mu, cs.sliding))
+        pool = pool[lb[pool] < threshold()]
+        # One multiplier per force for the supports still open (a known anchor leaves
+        # most open under a common one: 110 000 exact solves → 22 on a 2D frame).
+        for c0 in range(0, len(pool) if complete else 0, 4096):
+            if expired is not None and expired():
+                complete = False
+                break
+            idx = pool[c0 : c0 + 4096]
+            Hs, g_s, tg = solver.gather(en.supports[idx])
+            lb[idx] = np.maximum(lb[idx], gs.yy + 2.0 * dual_bounds(Hs, g_s, tg, mu, cs.sliding,
+                                                                    per_force=True))
         pool = pool[lb[pool] < threshold()]
     pool = pool[np.argsort(lb[pool], kind="stable")]
     pos, batch = 0, 16

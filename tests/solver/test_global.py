@@ -75,6 +75,50 @@ def test_search_finds_the_brute_force_optimum(cases, family, K, spacing, sliding
         assert out.examined < out.n_supports  # the bounds did prune
 
 
+@pytest.mark.parametrize("family, K, spacing", [("planar", 2, 3.0), ("three_forces", 3, 7.0)])
+def test_search_finds_the_brute_force_optimum_with_a_known_anchor(cases, family, K,
+                                                                   spacing) -> None:
+    """A known anchor makes the tangential parts observable and the common-multiplier
+    bounds loose; the search must still return the brute-force optimum, proven."""
+    rng = np.random.default_rng(10 + K)
+    for case in cases(303, 2, family):
+        model, cs, gs = _system(case, rng, spacing, anchor="known")
+        local = LocalGram.build(gs.H, gs.g, gs.tangents)
+        out = search_size(gs, K, cs, enumerate_bounds(gs, cs, (K,), local)[K])
+        sup, rss = _brute_force(gs, cs, K)
+        assert out.complete and out.exact_solves
+        assert np.array_equal(out.support, sup)
+        assert out.rss == pytest.approx(rss, rel=1e-8, abs=1e-9)
+        assert out.gap == 0.0
+
+
+def test_per_force_multipliers_tighten_the_bound_and_keep_it_valid(cases) -> None:
+    """On a known-anchor frame: one Lagrange multiplier per force never gives a bound
+    above the constrained optimum (weak duality, checked against the exact face
+    solver), never below the best common multiplier, and closes most of its gap."""
+    rng = np.random.default_rng(12)
+    case = cases(404, 1, "planar")[0]
+    model, cs, gs = _system(case, rng, 2.0, anchor="known")
+    local = LocalGram.build(gs.H, gs.g, gs.tangents)
+    nb = bound_system(local, cs.friction.mu, True)
+    triples = enumerate_unconstrained(nb.H, nb.g, gs.yy, gs.s_mm, nb.d_eff, (3,),
+                                      cs.spacing.min_spacing_mm)[3].supports
+    sup = triples[rng.choice(len(triples), 200, replace=False)]
+    cols = (sup[:, :, None] * 2 + np.arange(2)).reshape(len(sup), -1)
+    Hs, gsub, tg = gs.H[cols[:, :, None], cols[:, None, :]], gs.g[cols], gs.tangents[sup]
+    exact = constrained_batch(Hs, gsub, tg, cs.friction, cs.sliding).value
+    common = dual_bounds(Hs, gsub, tg, cs.friction.mu, cs.sliding)
+    per_force = dual_bounds(Hs, gsub, tg, cs.friction.mu, cs.sliding, per_force=True)
+    tol = 0.5e-8 * gs.yy  # objectives are half residuals
+    assert np.all(per_force <= exact + tol)
+    assert np.all(per_force >= common - tol)
+    s2 = max(model.cl.noise_sigma_mm, 0.01) ** 2
+    gap_common = np.median(2.0 * (exact - common) / s2)
+    gap_per_force = np.median(2.0 * (exact - per_force) / s2)
+    print(f"median gap to the optimum: common {gap_common:.2f}, per force {gap_per_force:.2f} σ²")
+    assert gap_per_force < 0.5 * gap_common, (gap_common, gap_per_force)
+
+
 def test_bounds_bracket_the_constrained_residual(cases) -> None:
     """Lagrangian bounds ≤ exact constrained value ≤ normal-forces-only value."""
     rng = np.random.default_rng(9)
