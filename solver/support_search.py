@@ -46,7 +46,9 @@ from solver.support_qp import BatchSolution, constrained_batch
 STAGE1_RHOS = (3e-6, 1e-4, 1e-8)
 """Relative Lagrange multipliers of the Lagrangian bound (see exact_supports.bound_system):
 the first for every support at once, the others for the supports it leaves open."""
-SEED_POOL = 4096
+SEED_POOL = 256
+PER_FORCE_MIN = 256
+"""Open supports from which per-force multipliers are worth their Newton steps."""
 """Supports with the lowest lower bounds whose normal-forces-only residual is computed to
 pick the seeds of the incumbent."""
 
@@ -214,8 +216,10 @@ def search_size(
             lb[idx] = np.maximum(lb[idx], gs.yy + 2.0 * dual_bounds(Hs, g_s, tg, mu, cs.sliding))
         pool = pool[lb[pool] < threshold()]
         # One multiplier per force for the supports still open (a known anchor leaves
-        # most open under a common one: 110 000 exact solves → 22 on a 2D frame).
-        for c0 in range(0, len(pool) if complete else 0, 4096):
+        # most open under a common one: 110 000 exact solves → 22 on a 2D frame); for a
+        # few, solving them exactly is cheaper than the Newton steps (~5 ms a batch).
+        many = complete and len(pool) > PER_FORCE_MIN
+        for c0 in range(0, len(pool) if many else 0, 4096):
             if expired is not None and expired():
                 complete = False
                 break
