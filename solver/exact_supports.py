@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from constraints.friction import SlidingDirection
-from solver.multipliers import best_multipliers
+from solver.multipliers import best_multipliers, cholesky_batch, forward_batch
 from solver.support_qp import block_frames, local_frames, solve_faces
 
 PIVOT_TOL = 1e-8
@@ -373,18 +373,6 @@ def dual_bounds(
 def _cholesky_value(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``min ½xᵀHx − gᵀx = −½ gᵀH⁻¹g`` (B,) by a batched Cholesky, and the mask of
     numerically positive definite H (B, n, n); the others get −inf."""
-    B, n, _ = H.shape
-    L = np.zeros_like(H)
-    ok = np.ones(B, dtype=bool)
-    for j in range(n):
-        piv = H[:, j, j] - np.sum(L[:, j, :j] ** 2, axis=1)
-        ok &= piv > PIVOT_TOL * np.abs(H[:, j, j])
-        r = np.sqrt(np.where(ok, piv, 1.0))
-        L[:, j, j] = r
-        if j + 1 < n:
-            L[:, j + 1 :, j] = (H[:, j + 1 :, j] - np.einsum("bik,bk->bi", L[:, j + 1 :, :j],
-                                                            L[:, j, :j])) / r[:, None]
-    z = np.zeros_like(g)
-    for j in range(n):
-        z[:, j] = (g[:, j] - np.sum(L[:, j, :j] * z[:, :j], axis=1)) / L[:, j, j]
+    L, ok = cholesky_batch(H, PIVOT_TOL)
+    z = forward_batch(L, g)
     return np.where(ok, -0.5 * np.sum(z * z, axis=1), -np.inf), ok

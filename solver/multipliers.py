@@ -25,9 +25,10 @@ from __future__ import annotations
 import numpy as np
 
 
-def _factor(M: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+def cholesky_batch(M: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
     """Batched Cholesky (B, n, n) → L and the mask of numerically positive definite
-    blocks (pivots above ``tol`` × their diagonal); failed blocks get an identity."""
+    blocks (each pivot above ``tol`` × its diagonal entry); failed blocks get an
+    identity L."""
     B, n, _ = M.shape
     L = np.zeros_like(M)
     ok = np.ones(B, dtype=bool)
@@ -43,14 +44,20 @@ def _factor(M: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
     return L, ok
 
 
+def forward_batch(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """L⁻¹ b for batched lower-triangular L (B, n, n) and b (B, n) or (B, n, m)."""
+    vec = b.ndim == 2
+    y = (b[..., None] if vec else b).copy()
+    for j in range(L.shape[1]):
+        y[:, j] = (y[:, j] - np.einsum("bk,bkm->bm", L[:, j, :j], y[:, :j])) / L[:, j, j, None]
+    return y[..., 0] if vec else y
+
+
 def _solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(L Lᵀ)⁻¹ b for batched lower-triangular L (B, n, n) and b (B, n) or (B, n, m)."""
     vec = b.ndim == 2
-    y = (b[..., None] if vec else b).copy()
-    n = L.shape[1]
-    for j in range(n):  # forward: L z = b
-        y[:, j] = (y[:, j] - np.einsum("bk,bkm->bm", L[:, j, :j], y[:, :j])) / L[:, j, j, None]
-    for j in range(n - 1, -1, -1):  # backward: Lᵀ x = z
+    y = forward_batch(L, b[..., None] if vec else b)
+    for j in range(L.shape[1] - 1, -1, -1):  # backward: Lᵀ x = z
         y[:, j] = (y[:, j] - np.einsum("bk,bkm->bm", L[:, j + 1:, j], y[:, j + 1:])) \
             / L[:, j, j, None]
     return y[..., 0] if vec else y
@@ -59,7 +66,7 @@ def _solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _value(H, g, W, rho, tol):
     """q(ρ) (B,), the minimizer x (B, n), L and the positive-definite mask."""
     M = H + np.einsum("bkn,bk->bn", W, rho)[:, None, :] * np.eye(H.shape[1])
-    L, ok = _factor(M, tol)
+    L, ok = cholesky_batch(M, tol)
     x = _solve(L, g)
     return np.where(ok, -0.5 * np.sum(g * x, axis=1), -np.inf), x, L, ok
 

@@ -56,15 +56,19 @@ def _brute_force(gs: GridSystem, cs: ConstraintSet, K: int) -> tuple[np.ndarray,
 
 
 @pytest.mark.parametrize(
-    "family, K, spacing, sliding",
-    [("planar", 1, 1.0, "unknown"), ("planar", 2, 3.0, "unknown"),
-     ("planar", 2, 3.0, "inserting"), ("planar", 2, 4.0, "none"),
-     ("three_forces", 3, 7.0, "unknown")],
+    "family, K, spacing, sliding, anchor",
+    [("planar", 1, 1.0, "unknown", "free"), ("planar", 2, 3.0, "unknown", "free"),
+     ("planar", 2, 3.0, "inserting", "free"), ("planar", 2, 4.0, "none", "free"),
+     ("three_forces", 3, 7.0, "unknown", "free"),
+     # A known anchor makes the tangential parts observable and a common multiplier's
+     # bounds loose (solver/multipliers.py); the optimum must still be found and proven.
+     ("planar", 2, 3.0, "unknown", "known"), ("three_forces", 3, 7.0, "unknown", "known")],
 )
-def test_search_finds_the_brute_force_optimum(cases, family, K, spacing, sliding) -> None:
-    rng = np.random.default_rng(K)
+def test_search_finds_the_brute_force_optimum(cases, family, K, spacing, sliding,
+                                              anchor) -> None:
+    rng = np.random.default_rng(K + (10 if anchor == "known" else 0))
     for case in cases(303, 2, family):
-        model, cs, gs = _system(case, rng, spacing, sliding)
+        model, cs, gs = _system(case, rng, spacing, sliding, anchor=anchor)
         local = LocalGram.build(gs.H, gs.g, gs.tangents)
         out = search_size(gs, K, cs, enumerate_bounds(gs, cs, (K,), local)[K])
         sup, rss = _brute_force(gs, cs, K)
@@ -73,23 +77,6 @@ def test_search_finds_the_brute_force_optimum(cases, family, K, spacing, sliding
         assert out.rss == pytest.approx(rss, rel=1e-8, abs=1e-9)
         assert out.gap == 0.0 and out.lower_bound == out.rss
         assert out.examined < out.n_supports  # the bounds did prune
-
-
-@pytest.mark.parametrize("family, K, spacing", [("planar", 2, 3.0), ("three_forces", 3, 7.0)])
-def test_search_finds_the_brute_force_optimum_with_a_known_anchor(cases, family, K,
-                                                                   spacing) -> None:
-    """A known anchor makes the tangential parts observable and the common-multiplier
-    bounds loose; the search must still return the brute-force optimum, proven."""
-    rng = np.random.default_rng(10 + K)
-    for case in cases(303, 2, family):
-        model, cs, gs = _system(case, rng, spacing, anchor="known")
-        local = LocalGram.build(gs.H, gs.g, gs.tangents)
-        out = search_size(gs, K, cs, enumerate_bounds(gs, cs, (K,), local)[K])
-        sup, rss = _brute_force(gs, cs, K)
-        assert out.complete and out.exact_solves
-        assert np.array_equal(out.support, sup)
-        assert out.rss == pytest.approx(rss, rel=1e-8, abs=1e-9)
-        assert out.gap == 0.0
 
 
 def test_per_force_multipliers_tighten_the_bound_and_keep_it_valid(cases) -> None:
