@@ -47,10 +47,10 @@ STAGE1_RHOS = (3e-6, 1e-4, 1e-8)
 """Relative Lagrange multipliers of the Lagrangian bound (see exact_supports.bound_system):
 the first for every support at once, the others for the supports it leaves open."""
 SEED_POOL = 256
-PER_FORCE_MIN = 256
-"""Open supports from which per-force multipliers are worth their Newton steps."""
 """Supports with the lowest lower bounds whose normal-forces-only residual is computed to
 pick the seeds of the incumbent."""
+PER_FORCE_MIN = 256
+"""Open supports from which per-force multipliers are worth their Newton steps."""
 
 
 @dataclass
@@ -197,37 +197,33 @@ def search_size(
     open_[seed] = False
     pool = np.flatnonzero(open_)
     complete, examined = en.complete, len(seed)
+
+    def tighten(pool: np.ndarray, bound_of) -> np.ndarray:
+        """Raise the bounds of ``pool`` with ``bound_of(idx)`` in batches; the ones still
+        below the incumbent."""
+        nonlocal complete
+        for c0 in range(0, len(pool), 4096):
+            if expired is not None and expired():
+                complete = False
+                break
+            idx = pool[c0 : c0 + 4096]
+            lb[idx] = np.maximum(lb[idx], bound_of(idx))
+        return pool[lb[pool] < threshold()]
+
+    def dual(idx: np.ndarray, per_force: bool = False) -> np.ndarray:
+        Hs, g_s, tg = solver.gather(en.supports[idx])
+        return gs.yy + 2.0 * dual_bounds(Hs, g_s, tg, mu, cs.sliding, per_force=per_force)
+
     for bs in bounds.refine:  # the other Lagrange multipliers, on the open supports
-        for c0 in range(0, len(pool), 4096):
-            if expired is not None and expired():
-                complete = False
-                break
-            idx = pool[c0 : c0 + 4096]
-            lb[idx] = np.maximum(lb[idx], support_values(bs, gs.yy, en.supports[idx]))
-        pool = pool[lb[pool] < threshold()]
+        pool = tighten(pool, lambda idx, bs=bs: support_values(bs, gs.yy, en.supports[idx]))
     if complete and mu and not no_tan and len(pool):
-        # Second bound, per support: the best Lagrange multiplier on a grid.
-        for c0 in range(0, len(pool), 4096):
-            if expired is not None and expired():
-                complete = False
-                break
-            idx = pool[c0 : c0 + 4096]
-            Hs, g_s, tg = solver.gather(en.supports[idx])
-            lb[idx] = np.maximum(lb[idx], gs.yy + 2.0 * dual_bounds(Hs, g_s, tg, mu, cs.sliding))
-        pool = pool[lb[pool] < threshold()]
-        # One multiplier per force for the supports still open (a known anchor leaves
-        # most open under a common one: 110 000 exact solves → 22 on a 2D frame); for a
-        # few, solving them exactly is cheaper than the Newton steps (~5 ms a batch).
-        many = complete and len(pool) > PER_FORCE_MIN
-        for c0 in range(0, len(pool) if many else 0, 4096):
-            if expired is not None and expired():
-                complete = False
-                break
-            idx = pool[c0 : c0 + 4096]
-            Hs, g_s, tg = solver.gather(en.supports[idx])
-            lb[idx] = np.maximum(lb[idx], gs.yy + 2.0 * dual_bounds(Hs, g_s, tg, mu, cs.sliding,
-                                                                    per_force=True))
-        pool = pool[lb[pool] < threshold()]
+        # Per support: the best common Lagrange multiplier on a grid, then, where many
+        # stay open, one per force (a known anchor leaves most open under a common one:
+        # 110 000 exact solves → 22 on a 2D frame; for a few, solving them exactly is
+        # cheaper than the Newton steps, ~5 ms a batch).
+        pool = tighten(pool, dual)
+        if complete and len(pool) > PER_FORCE_MIN:
+            pool = tighten(pool, lambda idx: dual(idx, per_force=True))
     pool = pool[np.argsort(lb[pool], kind="stable")]
     pos, batch = 0, 16
     while complete and pos < len(pool) and lb[pool[pos]] < threshold():
