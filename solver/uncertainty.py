@@ -93,7 +93,14 @@ def _extremes(P, S, x0, r2, c, N, b):
     live = q > 1e-12 * np.maximum(np.sum(c * Pc, axis=1), 1e-300)
     step = np.where(live, np.sqrt(np.maximum(rr, 0.0) / np.where(live, q, 1.0)), 0.0)
     ok &= rr >= -(1e-9 * r2 + 1e-12)
-    return xc + step[:, None] * PNc, ok
+    x = xc + step[:, None] * PNc
+    # Through an elongated P (a barely observable tangential part, P ~ 1e11) rounding
+    # leaves the active rows violated by ~1e-3 (seen at the cone's apex line once the
+    # position shift is a coordinate); put x back on them (Euclidean projection).
+    viol = np.einsum("cmd,cd->cm", N, x) - b
+    NNt_ok = NNt + (~ok)[:, None, None] * np.eye(m)
+    x -= np.einsum("cmd,cm->cd", N, np.linalg.solve(NNt_ok, viol[..., None])[..., 0])
+    return x, ok
 
 
 def interval(S, center, r2, c, G, h, A=None, b=None, P=None):

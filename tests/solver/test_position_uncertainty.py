@@ -7,6 +7,8 @@ full problem, and what the intervals look like on real fits.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -118,8 +120,6 @@ def test_intervals_follow_the_shape_not_the_frame(cases) -> None:
     """A rigid motion of the input (free anchor) leaves every estimated position and its
     interval where it was: to rounding, and to the re-linearization's stopping tolerance
     (1e-4 mN), which moves the ends by ~1e-5 mm."""
-    from dataclasses import replace
-
     from solver.estimate import estimate
     from solver.evaluation import problem_from_case
 
@@ -134,3 +134,25 @@ def test_intervals_follow_the_shape_not_the_frame(cases) -> None:
     for a, b in zip(base.forces, moved.forces, strict=True):
         assert abs(a.s_mm - b.s_mm) < 1e-6
         np.testing.assert_allclose(a.s_ci95_range_mm, b.s_ci95_range_mm, atol=1e-3)
+
+
+def test_a_force_on_its_sliding_bound_keeps_proper_intervals(cases) -> None:
+    """Regression: with ``inserting`` and a force whose tangential part sits at 0 (on the
+    sliding bound), the cone's apex line in (F, δs) was reached through an elongated
+    ellipsoid (P ~ 1e11) and rounding put every candidate end 1e-3 outside the active
+    rows: both intervals collapsed to the estimate. CVXPY + Clarabel on those inputs:
+    magnitude [0, 68.9] mN, shift [−10.7, 10.8] mm."""
+    from solver.estimate import estimate
+    from solver.evaluation import problem_from_case
+    from solver.problem import Friction
+
+    case = cases(77, 12, "planar", 2)[8]
+    pts = case.noisy_points(0.1, np.random.default_rng(1))
+    problem = problem_from_case(case, pts, method="paper")
+    res = estimate(replace(problem, friction=Friction(case.mu, "inserting")))
+    assert len(res.forces) == 2
+    for f in res.forces:
+        lo, hi = f.s_ci95_range_mm
+        assert lo < f.s_mm - 1.0 and hi > f.s_mm + 1.0
+        m_lo, m_hi = f.ci95_range_mN
+        assert m_lo < f.magnitude_mN - 1.0 and m_hi > f.magnitude_mN + 1.0
