@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from solver.uncertainty import CHI2_1_95, free_estimate, interval
+from solver.uncertainty import CHI2_1_95, checked_interval, free_estimate
 
 
 def profiled_intervals(
@@ -84,11 +84,10 @@ def profiled_intervals(
         c[0, :d] = f_hat / mag[k] if mag[k] > 0 else np.eye(d)[0]
         c[1, d] = 1.0
         G, h, A, b = rows_for[k]
-        lo, hi = interval(S, x_free[idx], e @ S @ e + CHI2_1_95 * sigma2, c, _lift(G, d), h,
-                          None if A is None else _lift(A, d), b, P=P)
-        if np.all(np.isfinite(lo)):
-            mags[k] = max(lo[0], 0.0), max(hi[0], 0.0)
-            pos[k] = s_hat[k] + lo[1], s_hat[k] + hi[1]
+        lo, hi = checked_interval(S, x_free[idx], e @ S @ e + CHI2_1_95 * sigma2, c,
+                                  _lift(G, d), h, None if A is None else _lift(A, d), b, P=P)
+        mags[k] = max(lo[0], 0.0), max(hi[0], 0.0)
+        pos[k] = s_hat[k] + lo[1], s_hat[k] + hi[1]
     return mags, np.clip(pos, float(search[0]), float(search[1]))
 
 

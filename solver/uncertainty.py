@@ -162,6 +162,45 @@ def interval(S, center, r2, c, G, h, A=None, b=None, P=None):
     return lo, hi
 
 
+def checked_interval(S, center, r2, c, G, h, A=None, b=None, P=None):
+    """:func:`interval`, and where its closed form fails on rounding (the set is never
+    empty where the callers use it: the estimate lies in it), the same extremes from a
+    conic solver (CVXPY + Clarabel), or failing that the ellipsoid's own extremes with
+    the constraints left out: wider, never narrower, and never the point estimate."""
+    lo, hi = interval(S, center, r2, c, G, h, A, b, P)
+    if np.all(np.isfinite(lo)):
+        return lo, hi
+    import cvxpy as cp
+
+    single = np.ndim(c) == 1
+    C = np.asarray(c, float).reshape(-1, len(center))
+    P = np.linalg.inv(S) if P is None else np.asarray(P, float)
+    w, V = np.linalg.eigh(0.5 * (P + P.T))
+    L = V * np.sqrt(np.maximum(w, 0.0))  # x = center + L u, |u| ≤ √r2
+    u = cp.Variable(len(center))
+    x = center + L @ u
+    cons = [cp.norm(u) <= np.sqrt(max(r2, 0.0))]
+    if np.size(G):
+        cons.append(np.asarray(G, float).reshape(-1, len(center)) @ x <= np.ravel(h))
+    if A is not None and np.size(A):
+        cons.append(np.asarray(A, float).reshape(-1, len(center)) @ x == np.ravel(b))
+    lo, hi = np.empty(len(C)), np.empty(len(C))
+    for i, ci in enumerate(C):
+        ends = []
+        for sense in (cp.Minimize, cp.Maximize):
+            prob = cp.Problem(sense(ci @ x), cons)
+            try:
+                prob.solve(solver=cp.CLARABEL)
+            except cp.error.SolverError:
+                pass
+            ends.append(prob.value if prob.status == "optimal" else np.nan)
+        if not np.all(np.isfinite(ends)):
+            half = np.sqrt(max(r2, 0.0) * max(float(ci @ P @ ci), 0.0))
+            ends = [ci @ center - half, ci @ center + half]
+        lo[i], hi[i] = ends
+    return (float(lo[0]), float(hi[0])) if single else (lo, hi)
+
+
 def free_estimate(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(H⁻¹, H⁻¹ g) of normal equations (p, p), (p,): the unconstrained estimate and its
     covariance shape; a relative ridge of 1e-12 keeps a nearly unobservable tangential
@@ -206,9 +245,7 @@ def magnitude_intervals(
         e = f_hat - x_free[sl]
         r2 = e @ S @ e + CHI2_1_95 * sigma2
         G, h, A, b = rows_for[k]
-        lo, hi = interval(S, x_free[sl], r2, c, G, h, A, b, P=Hinv[sl, sl])
-        if not np.isfinite(lo):
-            lo = hi = nrm
+        lo, hi = checked_interval(S, x_free[sl], r2, c, G, h, A, b, P=Hinv[sl, sl])
         out[k] = (max(lo, 0.0), max(hi, 0.0))
     return out
 

@@ -156,3 +156,25 @@ def test_a_force_on_its_sliding_bound_keeps_proper_intervals(cases) -> None:
         assert lo < f.s_mm - 1.0 and hi > f.s_mm + 1.0
         m_lo, m_hi = f.ci95_range_mN
         assert m_lo < f.magnitude_mN - 1.0 and m_hi > f.magnitude_mN + 1.0
+
+
+def test_a_failed_closed_form_falls_back_to_a_conic_solver(monkeypatch) -> None:
+    """Never the point estimate as an interval: if the closed form returns nothing,
+    :func:`checked_interval` solves the same set with CVXPY + Clarabel."""
+    import solver.uncertainty as unc
+
+    rng = np.random.default_rng(21)
+    checked = 0
+    for _ in range(10):
+        L = rng.normal(size=(3, 3))
+        S = L @ L.T + 0.1 * np.eye(3)
+        center, c = rng.normal(size=3), rng.normal(size=(2, 3))
+        G = rng.normal(size=(2, 3))
+        h = G @ center + rng.uniform(0.1, 1.0, size=2)  # the centre is feasible
+        expected = unc.interval(S, center, 1.0, c, G, h)
+        with monkeypatch.context() as m:
+            m.setattr(unc, "interval", lambda *a, **k: (np.full(2, np.nan), np.full(2, np.nan)))
+            got = unc.checked_interval(S, center, 1.0, c, G, h)
+        np.testing.assert_allclose(got, expected, atol=1e-5)
+        checked += 1
+    assert checked == 10
