@@ -350,21 +350,19 @@ def dual_bounds(
         better = ok & (val > best)
         best = np.where(better, val, best)
         best_rho = np.where(better, rho, best_rho)
-    W = np.zeros((B, K, K * d))
-    for k in range(K):
-        W[:, k, k * d:(k + 1) * d] = w[:, k * d:(k + 1) * d]
-    better = np.zeros(B, dtype=bool)
-    rho_k = np.zeros((B, K))
+    shift = np.nan_to_num(best_rho)[:, None] * w  # the Lagrangian's diagonal term
     if per_force and K > 1:  # then one multiplier per force, from the best common one
-        rho0 = np.repeat(np.where(np.isfinite(best_rho), best_rho, 0.0)[:, None], K, axis=1)
+        W = np.zeros((B, K, K * d))
+        for k in range(K):
+            W[:, k, k * d:(k + 1) * d] = w[:, k * d:(k + 1) * d]
+        rho0 = np.repeat(np.nan_to_num(best_rho)[:, None], K, axis=1)
         q, rho_k = best_multipliers(Hl, gl, W, rho0, PIVOT_TOL)
         better = q > best
         best = np.where(better, q, best)
+        shift = np.where(better[:, None], np.einsum("bkn,bk->bn", W, rho_k), shift)
     has = np.isfinite(best)
     if np.any(has):
-        common = np.repeat(np.nan_to_num(best_rho)[:, None], K, axis=1)
-        rho_b = np.where(better[:, None], rho_k, common)[has]
-        Hb = Hl[has] + np.einsum("bkn,bk->bn", W[has], rho_b)[:, None, :] * eye
+        Hb = Hl[has] + eye * shift[has][:, None, :]
         hull, _, _ = solve_faces(Hb, gl[has], K, d, None, sliding.signs(), False)
         best[has] = np.maximum(best[has], hull)
     return best

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from solver.uncertainty import CHI2_1_95, checked_interval, free_estimate
+from solver.uncertainty import block_interval, free_estimate
 
 
 def profiled_intervals(
@@ -74,18 +74,13 @@ def profiled_intervals(
     pos = np.repeat(s_hat[:, None], 2, axis=1)
     for k in range(K):
         idx = np.r_[k * d:(k + 1) * d, K * d + k]
-        P = Hinv[np.ix_(idx, idx)]
-        P = 0.5 * (P + P.T)
-        S = np.linalg.pinv(P)
-        S = 0.5 * (S + S.T)
         f_hat = x_hat[k * d:(k + 1) * d]
-        e = np.r_[f_hat, 0.0] - x_free[idx]
         c = np.zeros((2, d + 1))
         c[0, :d] = f_hat / mag[k] if mag[k] > 0 else np.eye(d)[0]
         c[1, d] = 1.0
         G, h, A, b = rows_for[k]
-        lo, hi = checked_interval(S, x_free[idx], e @ S @ e + CHI2_1_95 * sigma2, c,
-                                  _lift(G, d), h, None if A is None else _lift(A, d), b, P=P)
+        lo, hi = block_interval(Hinv, x_free, idx, np.r_[f_hat, 0.0], sigma2, c,
+                                _lift(G, d), h, None if A is None else _lift(A, d), b)
         mags[k] = max(lo[0], 0.0), max(hi[0], 0.0)
         pos[k] = s_hat[k] + lo[1], s_hat[k] + hi[1]
     return mags, np.clip(pos, float(search[0]), float(search[1]))

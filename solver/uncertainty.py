@@ -236,18 +236,28 @@ def magnitude_intervals(
     Hinv, x_free = free_estimate(H, g)
     out = np.empty((K, 2))
     for k in range(K):
-        sl = slice(k * d, (k + 1) * d)
-        S = np.linalg.pinv(Hinv[sl, sl])
-        S = 0.5 * (S + S.T)
-        f_hat = x_hat[sl]
+        f_hat = x_hat[k * d:(k + 1) * d]
         nrm = np.linalg.norm(f_hat)
         c = f_hat / nrm if nrm > 0 else np.eye(d)[0]
-        e = f_hat - x_free[sl]
-        r2 = e @ S @ e + CHI2_1_95 * sigma2
-        G, h, A, b = rows_for[k]
-        lo, hi = checked_interval(S, x_free[sl], r2, c, G, h, A, b, P=Hinv[sl, sl])
+        lo, hi = block_interval(Hinv, x_free, np.arange(k * d, (k + 1) * d), f_hat, sigma2,
+                                c, *rows_for[k])
         out[k] = (max(lo, 0.0), max(hi, 0.0))
     return out
+
+
+def block_interval(Hinv, x_free, idx, z_hat, sigma2, c, G, h, A=None, b=None):
+    """Range of ``c·z`` over the profile set of the unknowns ``idx`` (all others
+    profiled out): ``(z − z̃)ᵀ S (z − z̃) ≤ q + χ²₁(0.95) σ²`` with ``S = ((H⁻¹)_idx)⁻¹``,
+    ``z̃`` the unconstrained estimate and ``q`` the excess of the constrained one
+    ``z_hat`` (so the set holds it), cut by the block's rows ``G z ≤ h``, ``A z = b``.
+    ``c`` (len(idx),) or (C, len(idx)), as :func:`checked_interval`."""
+    P = Hinv[np.ix_(idx, idx)]
+    P = 0.5 * (P + P.T)
+    S = np.linalg.pinv(P)
+    S = 0.5 * (S + S.T)
+    e = z_hat - x_free[idx]
+    return checked_interval(S, x_free[idx], e @ S @ e + CHI2_1_95 * sigma2, c, G, h, A, b,
+                            P=P)
 
 
 def position_augmented(
