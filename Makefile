@@ -2,33 +2,42 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
 export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 export OMP_NUM_THREADS := 1
 
-.PHONY: run test lint bench install clean
+.PHONY: run test test-fast lint bench install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml | $(BIN)/python
+# What the service needs (every solver it lists), and everything for the tests.
+$(VENV)/.installed-service: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e ".[service,solvers,scip]"
+	touch $@
+
+$(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
-	touch $(STAMP)
+	touch $@ $(VENV)/.installed-service
 
-install: $(STAMP)
+install: $(VENV)/.installed-dev
 
-run: $(STAMP)
+run: $(VENV)/.installed-service
 	$(BIN)/rodforce serve --host 127.0.0.1 --port 8000
 
-test: $(STAMP)
+# Everything, as CI runs it.
+test: $(VENV)/.installed-dev
 	$(BIN)/python -m pytest -q
 
-lint: $(STAMP)
-	$(BIN)/ruff check app solver constraints tests benchmarks
+# The quick loop: everything not marked slow, on two processes (under 2 minutes).
+test-fast: $(VENV)/.installed-dev
+	$(BIN)/python -m pytest -q -m "not slow" -n 2
 
-bench: $(STAMP)
+lint: $(VENV)/.installed-dev
+	$(BIN)/ruff check rodforce app solver constraints tests benchmarks examples
+
+bench: $(VENV)/.installed-dev
 	$(BIN)/python benchmarks/run_all.py
 
 clean:

@@ -12,6 +12,8 @@ import os
 import sys
 from pathlib import Path
 
+from rodforce.errors import InputError
+
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     # Threaded BLAS makes the small dense kernels here several times slower.
     os.environ.setdefault(_var, "1")
@@ -35,8 +37,8 @@ def _solve(path: str):
     """Validate the request in ``path`` and estimate: (problem, result)."""
     from pydantic import ValidationError
 
-    from app.schemas import EstimateRequest
-    from solver.estimate import estimate
+    from rodforce.app.schemas import EstimateRequest
+    from rodforce.solver.methods.estimate import estimate
 
     try:
         problem = EstimateRequest.model_validate(_read_json(path)).to_problem()
@@ -45,12 +47,12 @@ def _solve(path: str):
         raise _InputError(f"{path}: {exc}") from exc
     except ValidationError as exc:
         raise _InputError("; ".join(_format_error(e) for e in exc.errors())) from exc
-    except ValueError as exc:
+    except InputError as exc:
         raise _InputError(str(exc)) from exc
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
-    from app.render import estimate_response
+    from rodforce.app.render import estimate_response
 
     _, result = _solve(args.file)
     print(json.dumps(estimate_response(result), indent=2 if args.pretty else None))
@@ -58,20 +60,31 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from solver.simulate import simulate_from_dict
+    from rodforce.solver.simulate.rod import simulate_from_dict
 
     try:
         sim = simulate_from_dict(_read_json(args.file))
     except (OSError, json.JSONDecodeError) as exc:
         return _fail(f"{args.file}: {exc}")
-    except ValueError as exc:
+    except InputError as exc:
         return _fail(str(exc))
     print(json.dumps(sim.to_dict(), indent=2 if args.pretty else None))
     return 0 if sim.converged else 1
 
 
+def _extra(module: str, extra: str):
+    """Import ``module`` of an optional extra, or exit with the install line."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        raise _InputError(f"this command needs the '{extra}' extra ({exc.name} is not "
+                          f"installed): pip install 'rodforce[{extra}]'") from None
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
-    from app.plot import plot_frame
+    plot_frame = _extra("rodforce.app.plot", "plot").plot_frame
 
     problem, result = _solve(args.file)
     plot_frame(problem, result, args.output)
@@ -80,13 +93,16 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from app.server import serve
+    serve = _extra("rodforce.app.server", "service").serve
 
     serve(host=args.host, port=args.port, workers=args.workers)
     return 0
 
 
 def _format_error(err: dict) -> str:
+    own = (err.get("ctx") or {}).get("error")
+    if isinstance(own, InputError):
+        return str(own)
     loc = ".".join(str(p) for p in err.get("loc", ()))
     msg = str(err.get("msg", "")).removeprefix("Value error, ")
     return f"{loc}: {msg}" if loc and not msg.startswith(loc) else msg

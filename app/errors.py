@@ -15,10 +15,8 @@ from collections.abc import Iterable, Sequence
 
 from fastapi.responses import JSONResponse
 
-# A message that starts with a field path: "contacts.search_range_mm: ..." or
-# "rod.length_mm must be positive" (the simulator's style).
-_PATH = r"[A-Za-z_@][\w@]*(?:\.[A-Za-z_@][\w@]*|\[\d+\])*"
-_FIELD_RE = re.compile(rf"^({_PATH}):(?:\s|$)|^({_PATH})\s(?:must|is|are|should|needs?)\b")
+from rodforce.errors import InputError, LimitExceeded
+
 # pydantic puts the member type of a union into the location: drop it.
 _TYPE_TAG_RE = re.compile(r"^(float|int|str|bool|none|.*\[.*\]|function-.*|tagged-union.*)$")
 
@@ -51,12 +49,6 @@ class ApiError(Exception):
 
     def response(self, request_id: str | None = None) -> JSONResponse:
         return JSONResponse(self.body(request_id), status_code=self.status, headers=self.headers)
-
-
-def field_of(message: str) -> str | None:
-    """The field path a message starts with, if any."""
-    m = _FIELD_RE.match(message)
-    return (m.group(1) or m.group(2)) if m else None
 
 
 def loc_to_field(loc: Iterable) -> str:
@@ -99,10 +91,10 @@ def _describe(err: dict) -> tuple[str, str]:
         return "", "must be a JSON object (send Content-Type: application/json)"
     if typ == "extra_forbidden":
         return field, "unknown field (not part of the schema)"
-    own = field_of(msg) if typ == "value_error" else None
-    if own is not None:
-        # Our validators name the full path themselves ("centerline.points: need ...").
-        return own, msg[len(own):].lstrip(": ").strip() or msg
+    own = (err.get("ctx") or {}).get("error")
+    if isinstance(own, InputError):
+        # Our validators name the full path themselves (``InputError.field``).
+        return own.field, own.problem
     return field, msg
 
 
@@ -141,15 +133,14 @@ def invalid(errors: list[dict], error: str = "invalid_request", status: int = 42
     return ApiError(status, error, first + more, errors)
 
 
-def from_value_error(exc: Exception, prefix: str = "", default_field: str = "solver") -> ApiError:
-    """A solver/validator ValueError (message ``"field: problem"``) as a 422."""
-    msg = str(exc) or type(exc).__name__
-    field = field_of(msg)
-    if field is None:
-        field, text = default_field, msg
-    else:
-        text = msg[len(field):].lstrip(": ").strip() or msg
-    return invalid([{"field": _join(prefix, field), "message": text, "type": "value_error"}])
+def from_input_error(exc: InputError, prefix: str = "") -> ApiError:
+    """A :class:`rodforce.errors.InputError` of the solver or the simulator as a 422;
+    a :class:`~rodforce.errors.LimitExceeded` names the server setting to change."""
+    if isinstance(exc, LimitExceeded):
+        return too_large(_join(prefix, exc.field), exc.count, exc.noun, exc.limit,
+                         exc.setting.upper(), exc.hint)
+    return invalid([{"field": _join(prefix, exc.field), "message": exc.problem,
+                     "type": "value_error"}])
 
 
 def too_large(field: str, count: int, noun: str, limit: int, setting: str,

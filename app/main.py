@@ -21,13 +21,13 @@ from fastapi.exceptions import RequestValidationError  # noqa: E402
 from fastapi.responses import JSONResponse  # noqa: E402
 from starlette.exceptions import HTTPException as StarletteHTTPException  # noqa: E402
 
-from app import errors  # noqa: E402
-from app.errors import ApiError  # noqa: E402
-from app.jsonlog import get_logger  # noqa: E402
-from app.middleware import ServiceMiddleware  # noqa: E402
-from app.routes import ops, v1  # noqa: E402
-from app.service import Service  # noqa: E402
-from app.settings import Settings  # noqa: E402
+from rodforce.app import errors  # noqa: E402
+from rodforce.app.errors import ApiError  # noqa: E402
+from rodforce.app.jsonlog import get_logger  # noqa: E402
+from rodforce.app.middleware import ServiceMiddleware  # noqa: E402
+from rodforce.app.routes import ops, v1  # noqa: E402
+from rodforce.app.service import Service  # noqa: E402
+from rodforce.app.settings import Settings  # noqa: E402
 
 VERSION = "0.1.0"
 DESCRIPTION = """\

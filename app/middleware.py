@@ -23,8 +23,8 @@ import re
 import time
 import uuid
 
-from app.errors import ApiError
-from app.service import Service
+from rodforce.app.errors import ApiError
+from rodforce.app.service import Service
 
 OPEN_PATHS = frozenset({"/", "/healthz", "/readyz", "/metrics", "/docs", "/docs/oauth2-redirect",
                         "/redoc", "/openapi.json"})

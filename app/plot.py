@@ -20,7 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from solver.problem import Problem, Result  # noqa: E402
+from rodforce.solver.problem import Problem, Result  # noqa: E402
 
 FORCE_COLOR = "tab:red"
 TRUTH_COLOR = "tab:green"

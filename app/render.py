@@ -1,9 +1,9 @@
-"""Render a solver :class:`solver.problem.Result` as the response JSON (DESIGN §6)."""
+"""Render a solver :class:`rodforce.solver.problem.Result` as the response JSON."""
 
 from __future__ import annotations
 
-from app.schemas import EstimateResponse
-from solver.problem import Result
+from rodforce.app.schemas import EstimateResponse
+from rodforce.solver.problem import Result
 
 
 def estimate_response(result: Result) -> dict:

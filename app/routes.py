@@ -8,9 +8,9 @@ from fastapi import APIRouter, Request, Response, Security
 from fastapi.responses import JSONResponse
 from fastapi.security import APIKeyHeader
 
-from app import errors, isolate
-from app.errors import ApiError
-from app.schemas import (
+from rodforce.app import errors, isolate
+from rodforce.app.errors import ApiError
+from rodforce.app.schemas import (
     BatchRequest,
     BatchResponse,
     ErrorResponse,
@@ -19,7 +19,8 @@ from app.schemas import (
     SimulateRequest,
     SimulateResponse,
 )
-from app.service import Service, all_finite
+from rodforce.app.service import Service, all_finite
+from rodforce.errors import InputError
 
 # Documents the header in OpenAPI; the check itself is in app.middleware (before the
 # body is read), so an unauthenticated client cannot make the server parse 5 MB.
@@ -84,7 +85,7 @@ async def estimate_batch(body: BatchRequest, request: Request) -> dict:
 @v1.post("/simulate", response_model=SimulateResponse, tags=["simulate"],
          summary="Nonlinear forward model: the shape under given loads")
 async def simulate(body: SimulateRequest, request: Request) -> dict:
-    """Equilibrium of a clamped rod under point loads (``solver.simulate``), run in a
+    """Equilibrium of a clamped rod under point loads (``rodforce.solver.simulate.rod``), run in a
     child process that is stopped at ``time_limit_ms`` (capped by the server's
     ``RODFORCE_MAX_TIME_LIMIT_MS``)."""
     svc, ctx = _svc(request), _ctx(request)
@@ -101,9 +102,9 @@ async def simulate(body: SimulateRequest, request: Request) -> dict:
     try:
         result, queue_ms = await svc.run("simulate", isolate.simulate_isolated,
                                          body.to_spec(), limit_ms / 1e3)
-    except ValueError as exc:
+    except InputError as exc:
         svc.metrics.frames.labels("simulate", "invalid").inc()
-        raise errors.from_value_error(exc, default_field="rod") from None
+        raise errors.from_input_error(exc) from None
     except isolate.ChildTimeout:
         svc.metrics.frames.labels("simulate", "invalid").inc()
         raise errors.invalid([{
@@ -157,7 +158,7 @@ async def readyz(request: Request):
         status = "shutting_down" if svc.pool.closed else status
         return JSONResponse({"status": status, "error": svc.warmup_error}, status_code=503,
                             headers={"Retry-After": str(svc.settings.retry_after_s)})
-    from solver.estimate import METHODS
+    from rodforce.solver.methods.estimate import METHODS
 
     return {"status": "ready", "methods": sorted(METHODS), "warmup_ms": svc.warmup_ms,
             "workers": svc.pool.workers, "queue_size": svc.pool.queue_size}

@@ -2,7 +2,7 @@
 
 Validation lives here so that every bad input is rejected with a message that
 names the field; :meth:`EstimateRequest.to_problem` turns a valid request into the
-solver's plain :class:`solver.problem.Problem`.
+solver's plain :class:`rodforce.solver.problem.Problem`.
 """
 
 from __future__ import annotations
@@ -21,20 +21,19 @@ from pydantic import (
     model_validator,
 )
 
-from app.slicer import SlicerMarkups, curve_points_lps_mm
-from solver import problem as sp
-from solver.preprocess import to_tip_to_base_mm
+from rodforce.app.slicer import SlicerMarkups, curve_points_lps_mm
+from rodforce.errors import InputError
+from rodforce.solver import checks
+from rodforce.solver import problem as sp
+from rodforce.solver.model.preprocess import to_tip_to_base_mm
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-# Coordinates beyond a kilometre are a unit mix-up, and squaring them would overflow.
-COORD_LIMIT = 1e6
+# The numeric limits are the solver's (rodforce.solver.checks), shared with the library.
+COORD_LIMIT = checks.COORD_LIMIT_MM
 Coord = Annotated[float, Field(allow_inf_nan=False, ge=-COORD_LIMIT, le=COORD_LIMIT)]
-# The shortest centerline accepted (polyline length, mm): below it, a unit mix-up.
-MIN_LENGTH_MM = 1.0
-# EI of real instruments is 1–5000 N·mm²; far outside, the linear algebra degenerates.
-EI_RANGE = (1e-3, 1e7)
-# The 2D bowtie enumerates 2^K contact sides per linearization: keep K small.
-MAX_KNOWN_CONTACTS = 6
+MIN_LENGTH_MM = checks.MIN_LENGTH_MM
+EI_RANGE = checks.EI_RANGE_NMM2
+MAX_KNOWN_CONTACTS = checks.MAX_KNOWN_CONTACTS
 
 
 class Strict(BaseModel):
@@ -43,10 +42,10 @@ class Strict(BaseModel):
 
 def _check_points(points: list[list[float]], field: str, min_points: int = 8) -> None:
     if len(points) < min_points:
-        raise ValueError(f"{field}: need at least {min_points} points, got {len(points)}")
+        raise InputError(field, f"need at least {min_points} points, got {len(points)}")
     dims = {len(p) for p in points}
     if len(dims) != 1 or dims.pop() not in (2, 3):
-        raise ValueError(f"{field}: every point must have 2 or 3 coordinates, all the same")
+        raise InputError(field, "every point must have 2 or 3 coordinates, all the same")
 
 
 class Centerline(Strict):
@@ -69,11 +68,11 @@ class Centerline(Strict):
     @model_validator(mode="after")
     def _valid(self) -> Centerline:
         if (self.points is None) == (self.slicer_markups is None):
-            raise ValueError("centerline: give exactly one of 'points' or 'slicer_markups'")
+            raise InputError("centerline", "give exactly one of 'points' or 'slicer_markups'")
         if self.slicer_markups is not None:
             if self.units != "mm" or self.pixel_spacing_mm is not None:
-                raise ValueError(
-                    "centerline.units: not used with slicer_markups (the file's "
+                raise InputError(
+                    "centerline.units", "not used with slicer_markups (the file's "
                     "coordinateUnits apply)"
                 )
             self._points, self._warnings = curve_points_lps_mm(self.slicer_markups)
@@ -82,23 +81,9 @@ class Centerline(Strict):
             self._points, field = self.points, "centerline.points"
         _check_points(self._points, field)
         if self.units == "px" and self.pixel_spacing_mm is None:
-            raise ValueError("centerline.pixel_spacing_mm: required when units is 'px'")
-        p = np.asarray(self._points, dtype=float)
+            raise InputError("centerline.pixel_spacing_mm", "required when units is 'px'")
         scale = self.pixel_spacing_mm if self.units == "px" else 1.0
-        if not np.all(np.abs(p) * scale <= COORD_LIMIT):
-            # Slicer positions and pixel coordinates are bounded only once in mm (found
-            # by fuzzing: 1e300 overflowed the least squares into a misleading 422).
-            raise ValueError(f"{field}: coordinates must lie within ±{COORD_LIMIT:g} mm "
-                             f"(largest {float(np.abs(p).max() * scale):.3g} mm)")
-        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        if np.count_nonzero(seg > 0) < 7:
-            raise ValueError(f"{field}: need at least 8 distinct points")
-        length = float(seg.sum()) * scale
-        if length < MIN_LENGTH_MM:
-            # Metres or pixels sent as mm: a micrometre "instrument" gives forces of
-            # 1e10 mN (found by property tests); refuse it by name instead.
-            raise ValueError(f"{field}: the centerline is only {length:.3g} mm long (at "
-                             f"least {MIN_LENGTH_MM:g} mm); are the coordinates in mm?")
+        checks.check_points_mm(np.asarray(self._points, dtype=float) * scale, field)
         return self
 
     @property
@@ -139,27 +124,7 @@ class Instrument(Strict):
     @field_validator("bending_stiffness_Nmm2")
     @classmethod
     def _stiffness(cls, v):
-        field = "instrument.bending_stiffness_Nmm2"
-        lo, hi = EI_RANGE
-        if isinstance(v, float | int):
-            if not v > 0:
-                raise ValueError(f"{field}: must be > 0")
-            if not lo <= v <= hi:
-                raise ValueError(f"{field}: must be between {lo:g} and {hi:g} N·mm²")
-            return v
-        if len(v) == 0:
-            raise ValueError(f"{field}: the table is empty")
-        if any(len(row) != 2 for row in v):
-            raise ValueError(f"{field}: each row must be [s_mm, EI_Nmm2]")
-        s = [row[0] for row in v]
-        if any(b <= a for a, b in zip(s, s[1:], strict=False)):
-            raise ValueError(f"{field}: s_mm must be strictly increasing")
-        if any(row[1] <= 0 for row in v):
-            raise ValueError(f"{field}: every EI must be > 0")
-        if any(not lo <= row[1] <= hi for row in v):
-            raise ValueError(f"{field}: every EI must be between {lo:g} and {hi:g} N·mm²")
-        if s[0] < 0:
-            raise ValueError(f"{field}: s_mm must be >= 0 (measured from the tip)")
+        checks.check_stiffness(v)
         return v
 
     def table(self) -> np.ndarray:
@@ -179,9 +144,9 @@ class Anchor(Strict):
     def _valid(self) -> Anchor:
         if self.mode == "known":
             if self.position_mm is None or self.tangent is None:
-                raise ValueError("anchor: mode 'known' needs position_mm and tangent")
+                raise InputError("anchor", "mode 'known' needs position_mm and tangent")
             if math.hypot(*self.tangent) == 0:
-                raise ValueError("anchor.tangent: must not be zero")
+                raise InputError("anchor.tangent", "must not be zero")
         return self
 
 
@@ -201,23 +166,8 @@ class Contacts(Strict):
 
     @model_validator(mode="after")
     def _valid(self) -> Contacts:
-        if self.min_forces > self.max_forces:
-            raise ValueError(
-                f"contacts: min_forces ({self.min_forces}) exceeds max_forces ({self.max_forces})"
-            )
-        if self.known_positions_mm is not None:
-            if len(self.known_positions_mm) == 0:
-                raise ValueError("contacts.known_positions_mm: give at least one position")
-            if any(p < 0 for p in self.known_positions_mm):
-                raise ValueError("contacts.known_positions_mm: positions must be >= 0")
-            if len(set(self.known_positions_mm)) != len(self.known_positions_mm):
-                raise ValueError("contacts.known_positions_mm: positions must be distinct")
-        if self.search_range_mm is not None:
-            r = self.search_range_mm
-            if len(r) != 2 or not 0 <= r[0] < r[1]:
-                raise ValueError(
-                    "contacts.search_range_mm: must be [s_min, s_max] with 0 <= s_min < s_max"
-                )
+        checks.check_contacts(self.known_positions_mm, self.min_forces, self.max_forces,
+                              self.min_spacing_mm, self.search_range_mm, self.grid_spacing_mm)
         return self
 
 
@@ -257,17 +207,17 @@ class EstimateRequest(FrameSettings):
         a = self.anchor
         if a.mode == "known":
             if len(a.position_mm) != dim or len(a.tangent) != dim:
-                raise ValueError(f"anchor: position_mm and tangent need {dim} coordinates")
+                raise InputError("anchor", f"position_mm and tangent need {dim} coordinates")
         rs = self.instrument.rest_shape
         if rs is not None and len(rs.points[0]) != dim:
-            raise ValueError(f"instrument.rest_shape.points: need {dim} coordinates per point")
+            raise InputError("instrument.rest_shape.points", f"need {dim} coordinates per point")
         if rs is not None and self.centerline.units == "px":
             big = max(abs(v) for pt in rs.points for v in pt) * self.centerline.pixel_spacing_mm
             if big > COORD_LIMIT:
-                raise ValueError(f"instrument.rest_shape.points: coordinates must lie within "
+                raise InputError("instrument.rest_shape.points", f"coordinates must lie within "
                                  f"±{COORD_LIMIT:g} mm (largest {big:.3g} mm)")
         if self.method == "known" and not self.contacts.known_positions_mm:
-            raise ValueError("contacts.known_positions_mm: method 'known' needs positions")
+            raise InputError("contacts.known_positions_mm", "method 'known' needs positions")
         return self
 
     def to_problem(self) -> sp.Problem:
@@ -429,7 +379,7 @@ class BatchResponse(BaseModel):
 
 
 class SimRod(Strict):
-    """``rod`` of :func:`solver.simulate.simulate_from_dict` (clamped at the base)."""
+    """``rod`` of :func:`rodforce.solver.simulate.rod.simulate_from_dict` (clamped at the base)."""
 
     # Cost grows with the rod's collocation domains (one per 40 mm, per load, per row).
     length_mm: Finite = Field(200.0, gt=0, le=5000)
@@ -451,8 +401,8 @@ class SimRod(Strict):
         lo, hi = EI_RANGE
         values = [v] if isinstance(v, float | int) else [r[1] for r in v if len(r) == 2]
         if any(not lo <= e <= hi for e in values):
-            raise ValueError(
-                f"rod.bending_stiffness_Nmm2: every EI must be between {lo:g} and {hi:g} N·mm²"
+            raise InputError(
+                "rod.bending_stiffness_Nmm2", f"every EI must be between {lo:g} and {hi:g} N·mm²"
             )
         return v
 

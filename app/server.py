@@ -7,7 +7,6 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before numpy is imported (see app.main)
 
-import logging  # noqa: E402
 import sys  # noqa: E402
 
 
@@ -44,7 +43,7 @@ def exposure_warning(host: str, api_key_set: bool) -> str | None:
         return None
     return (f"warning: RODFORCE_API_KEY is not set and the server listens on {host}: "
             "anyone who can reach the port can use /v1/*; set the key (see "
-            "README, 'Threat model')")
+            "docs/reliability.md, 'Threat model')")
 
 
 def serve(host: str = "127.0.0.1", port: int = 8000, workers: int | None = None) -> None:
@@ -56,25 +55,31 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int | None = None)
     workers : int, optional
         Solver worker threads; default ``RODFORCE_WORKERS`` or the number of cores.
     """
+    import logging.config
+
     import uvicorn
 
-    from app.jsonlog import logging_config
-    from app.main import create_app
-    from app.settings import Settings
+    from rodforce.app.jsonlog import logging_config
+    from rodforce.app.settings import Settings
 
     try:
         settings = Settings.from_env(workers=workers)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    # JSON logging before anything imports the solvers: an import-time warning (CVXPY
+    # reports a solver whose shared library is missing) must be a JSON line too.
+    logging.config.dictConfig(logging_config(settings.log_level))
+    logging.captureWarnings(True)
+    from rodforce.app.main import create_app
+
     app = create_app(settings)
     print(banner(host, port, settings.workers, settings.queue_capacity,
                  settings.api_key is not None), flush=True)
     if (warn := exposure_warning(host, settings.api_key is not None)) is not None:
-        from app.jsonlog import get_logger
+        from rodforce.app.jsonlog import get_logger
 
         get_logger().warning(warn, extra={"host": host})
-    logging.captureWarnings(True)  # see app.jsonlog: warnings become JSON log lines
     uvicorn.run(
         app,
         host=host,

@@ -18,16 +18,16 @@ from dataclasses import dataclass
 
 from pydantic import ValidationError
 
-from app import errors
-from app.errors import ApiError
-from app.metrics import Metrics
-from app.pool import PoolClosed, QueueFull, SolverPool
-from app.render import estimate_response
-from app.schemas import BatchRequest, EstimateRequest
-from app.settings import Settings
-from solver import estimate as est
-from solver.grid import grid_for_problem
-from solver.problem import Problem
+from rodforce.app import errors
+from rodforce.app.errors import ApiError
+from rodforce.app.metrics import Metrics
+from rodforce.app.pool import PoolClosed, QueueFull, SolverPool
+from rodforce.app.render import estimate_response
+from rodforce.app.schemas import BatchRequest, EstimateRequest
+from rodforce.app.settings import Settings
+from rodforce.errors import InputError
+from rodforce.solver.methods import estimate as est
+from rodforce.solver.problem import Problem
 
 
 @dataclass
@@ -118,36 +118,16 @@ class Service:
                                    "MAX_NODES", "resample the centerline more coarsely")
         try:
             problem = req.to_problem()
-            method = est.resolve_method(problem)
-            if method not in est.METHODS:
-                avail = ", ".join(sorted(est.METHODS)) or "none"
-                raise errors.invalid([{
-                    "field": errors._join(prefix, "method"),
-                    "message": f"{method!r} is not available on this server (available: "
-                               f"{avail})",
-                    "type": "not_available",
-                }])
-            if method != "known":
-                self._check_grid(problem, prefix)
-        except ValueError as exc:
-            raise errors.from_value_error(exc, prefix) from None
+        except InputError as exc:
+            raise errors.from_input_error(exc, prefix) from None
         warnings = list(req.centerline.input_warnings)
         cap = s.max_time_limit_ms
         asked = problem.time_limit_ms
         if asked is not None and asked > cap:
             warnings.append(f"time_limit_ms: capped at {cap:g} ms by the server")
         limit = cap if asked is None else min(asked, cap)
-        return dataclasses.replace(problem, time_limit_ms=limit), warnings
-
-    def _check_grid(self, problem: Problem, prefix: str) -> None:
-        # The solver's own grid (range checks included); a ValueError names the field.
-        count = len(grid_for_problem(problem))
-        if count > self.settings.max_grid_candidates:
-            raise errors.too_large(
-                errors._join(prefix, "contacts.grid_spacing_mm"), count, "grid candidates",
-                self.settings.max_grid_candidates, "MAX_GRID_CANDIDATES",
-                "use a coarser grid_spacing_mm or a shorter search_range_mm",
-            )
+        return dataclasses.replace(problem, time_limit_ms=limit,
+                                   max_grid_candidates=s.max_grid_candidates), warnings
 
     # ------------------------------------------------------------ solving (worker thread)
 
@@ -163,9 +143,9 @@ class Service:
                 raise ArithmeticError("the solution has non-finite values")
             body["warnings"] = list(body.get("warnings", [])) + warnings
             out.response, out.method = body, str(body["solver"]["method"])
-        except ValueError as exc:  # bad input found by the solver (LinAlgError included)
-            out.error = errors.from_value_error(exc, prefix)
-        except (ArithmeticError, RuntimeError) as exc:
+        except InputError as exc:  # bad input found by the solver
+            out.error = errors.from_input_error(exc, prefix)
+        except (ArithmeticError, RuntimeError, ValueError) as exc:
             # The numerical problem of this frame could not be solved: the input's fault.
             self.log.warning("solve failed", extra={"error": type(exc).__name__})
             out.error = errors.invalid([{
@@ -185,7 +165,8 @@ class Service:
         return out
 
     def _log_fallback(self, result) -> None:
-        """A solver fallback (``solver.estimate.solve_with_fallback``) may hide a bug in
+        """A solver fallback (``rodforce.solver.methods.estimate.solve_with_fallback``) may hide a
+        bug in
         the method that failed: log which attempts failed and why, by kind only (the
         reasons are exception texts; no input values are logged)."""
         failed = (getattr(result, "certificate", None) or {}).get("fallback")
@@ -219,8 +200,8 @@ class Service:
                 err = errors.invalid(errors.field_errors(exc.errors(), prefix))
             except ApiError as exc:
                 err = exc
-            except ValueError as exc:
-                err = errors.from_value_error(exc, prefix)
+            except InputError as exc:
+                err = errors.from_input_error(exc, prefix)
             else:
                 out = self.solve_frame(problem, warnings, prefix)
                 solve_ms += out.solve_ms
@@ -256,13 +237,7 @@ class Service:
         """
         t0 = time.perf_counter()
         try:
-            est.load_methods()
-            import cvxpy as cp
-            import numpy as np
-
-            x = cp.Variable(2)
-            prob = cp.Problem(cp.Minimize(cp.sum_squares(x - np.array([1.0, 2.0]))), [x >= 0])
-            prob.solve(solver=cp.CLARABEL)
+            est.warm_up()
         except Exception as exc:
             self.warmup_error = f"{type(exc).__name__}: {exc}"
             self.log.exception("warm-up failed")
@@ -270,7 +245,7 @@ class Service:
         if self.example is not None:
             self._warm_methods()
         try:
-            from app import isolate
+            from rodforce.app import isolate
 
             isolate.simulate_isolated({"rod": {"length_mm": 50.0}, "n_nodes": 3}, 60.0)
         except Exception as exc:

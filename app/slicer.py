@@ -20,6 +20,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from rodforce.errors import InputError
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 FIELD = "centerline.slicer_markups"
 UNIT_TO_MM = {"mm": 1.0, "um": 1e-3}
@@ -70,16 +72,15 @@ def curve_points_lps_mm(doc: SlicerMarkups) -> tuple[list[list[float]], list[str
 
     Raises
     ------
-    ValueError
-        ``centerline.slicer_markups...: ...`` when there is no Curve markup or a
+    rodforce.errors.InputError
+        On ``centerline.slicer_markups...`` when there is no Curve markup or a
         defined point does not have 3 coordinates.
     """
     index = next((i for i, m in enumerate(doc.markups) if m.type == "Curve"), None)
     if index is None:
         found = sorted({m.type for m in doc.markups}) or ["none"]
-        raise ValueError(
-            f"{FIELD}.markups: no markup of type 'Curve' (found: {', '.join(found)})"
-        )
+        raise InputError(f"{FIELD}.markups",
+                         f"no markup of type 'Curve' (found: {', '.join(found)})")
     markup = doc.markups[index]
     scale = UNIT_TO_MM[markup.unit_code()]
     flip = -1.0 if markup.coordinateSystem == "RAS" else 1.0
@@ -90,10 +91,8 @@ def curve_points_lps_mm(doc: SlicerMarkups) -> tuple[list[list[float]], list[str
             skipped += 1
             continue
         if len(cp.position) != 3:
-            raise ValueError(
-                f"{FIELD}.markups[{index}].controlPoints[{j}].position: must have 3 "
-                f"coordinates, got {len(cp.position)}"
-            )
+            raise InputError(f"{FIELD}.markups[{index}].controlPoints[{j}].position",
+                             f"must have 3 coordinates, got {len(cp.position)}")
         x, y, z = cp.position
         points.append([flip * x * scale, flip * y * scale, z * scale])
     warnings = []

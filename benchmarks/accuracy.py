@@ -6,11 +6,12 @@ Usage::
     python benchmarks/accuracy.py --method all --family planar,3d --noise 0,0.1,corr0.1
     python benchmarks/accuracy.py --quick --method all --out benchmarks/results
 
-Frames come from the independent nonlinear simulator (:mod:`solver.synthetic`); each
+Frames come from the independent nonlinear simulator (:mod:`rodforce.solver.evaluation.synthetic`);
+each
 (family, noise tier, frame) is one noisy view of a case, and every method sees exactly
 that view. Noise tiers: ``0``, ``0.05``, ``0.1``, ``0.25`` (mm, iid Gaussian per
 coordinate) and ``corr0.1`` (a smooth error of 0.1 mm amplitude normal to the curve,
-DESIGN §4). The Markdown report goes to stdout (and ``--out/accuracy.md``), progress and
+as segmentation bias gives). The Markdown report goes to stdout (and ``--out/accuracy.md``), progress and
 method errors to stderr; a method that raises is counted as failed on that frame and
 left out of the error statistics, it does not stop the run.
 """
@@ -37,12 +38,12 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import solver.estimate as _estimate  # noqa: E402
+import rodforce.solver.methods.estimate as _estimate  # noqa: E402
 from benchmarks.run_all import environment_lines  # noqa: E402
-from solver.estimate import METHODS  # noqa: E402
-from solver.evaluation import run_case  # noqa: E402
-from solver.scoring import FrameScore, Summary, format_table  # noqa: E402
-from solver.synthetic import FAMILIES, make_cases  # noqa: E402
+from rodforce.solver.evaluation.runs import run_case  # noqa: E402
+from rodforce.solver.evaluation.scoring import FrameScore, Summary, format_table  # noqa: E402
+from rodforce.solver.evaluation.synthetic import FAMILIES, make_cases  # noqa: E402
+from rodforce.solver.methods.estimate import METHODS  # noqa: E402
 
 ALL_METHODS = ("known", "paper", "convex", "global")
 ALL_TIERS = ("0", "0.05", "0.1", "0.25", "corr0.1")
@@ -94,7 +95,8 @@ class Cell:
 Results = dict[tuple[str, str], dict[str, Cell]]
 
 
-METHOD_MODULES = ("solver.convex", "solver.paper", "solver.global_search", "solver.miqp")
+METHOD_MODULES = ("rodforce.solver.methods.convex", "rodforce.solver.methods.paper",
+                  "rodforce.solver.methods.global_search", "rodforce.solver.search.miqp")
 
 
 def load_methods_safely() -> dict[str, str]:
@@ -223,7 +225,7 @@ def _coverage(s: Summary, which: str) -> str:
 
 
 def headline_table(cells: dict[str, Cell]) -> str:
-    """Markdown: one row per method, the compact numbers of DESIGN §1 and §4."""
+    """Markdown: one row per method, the compact numbers of the paper's Table I."""
     lines = [
         "| method | rel. error ≥ 50 mN (%) | rel. error all (%) | mean abs. error (mN) | "
         "mean position error (mm) | count right (%) | magnitude 95 % covers (%) | "

@@ -36,10 +36,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from accuracy import Tier, _noise_rng, family_seed  # noqa: E402
 
-from solver.estimate import estimate  # noqa: E402
-from solver.evaluation import problem_from_case, run_case  # noqa: E402
-from solver.scoring import Summary  # noqa: E402
-from solver.synthetic import FAMILIES, make_cases  # noqa: E402
+from rodforce.solver.evaluation.runs import problem_from_case, run_case  # noqa: E402
+from rodforce.solver.evaluation.scoring import Summary  # noqa: E402
+from rodforce.solver.evaluation.synthetic import FAMILIES, make_cases  # noqa: E402
+from rodforce.solver.methods.estimate import estimate  # noqa: E402
 
 
 def rise_without_each(case, pts: np.ndarray) -> float:

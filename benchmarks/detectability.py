@@ -2,7 +2,8 @@
 
 For every simulated frame each search method (``global``, ``convex``, ``paper``) picks a
 number of forces. A frame that got fewer forces than it has is checked against its
-truth (:func:`solver.evaluation.missed_force_drop`): if even the true positions, fitted
+truth (:func:`rodforce.solver.evaluation.runs.missed_force_drop`): if even the true positions,
+fitted
 by ``known``, lower the residual of the chosen count by less than the count penalty,
 no rule at the methods' 1 % false-alarm rate could have seen the missing force, and
 the frame is *below the noise*. Printed per family and pooled: frames, count right,
@@ -29,8 +30,8 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from solver.evaluation import missed_force_drop, run_case  # noqa: E402
-from solver.synthetic import make_cases  # noqa: E402
+from rodforce.solver.evaluation.runs import missed_force_drop, run_case  # noqa: E402
+from rodforce.solver.evaluation.synthetic import make_cases  # noqa: E402
 
 FAMILIES = ("planar", "3d", "soft_tip", "three_forces", "preshaped")
 

@@ -1,13 +1,14 @@
-"""Latency of the real HTTP service, and what HTTP adds to the solve (issue 6, item 3).
+"""Latency of the real HTTP service, and what HTTP adds to the solve.
 
 Starts ``rodforce serve`` (uvicorn) as a subprocess on 127.0.0.1 with single-threaded
-BLAS, and sends simulated frames (``solver.synthetic``, planar, two contacts, 0.1 mm
+BLAS, and sends simulated frames (``rodforce.solver.evaluation.synthetic``, planar, two contacts,
+0.1 mm
 noise per coordinate, 532 nodes) for the methods ``known`` (true positions given),
 ``convex`` and ``global`` (positions searched over 0-140 mm, 1 mm grid, up to 2
 forces), one after another (concurrency 1) and from 4 clients at once. Each client
 keeps one HTTP/1.1 connection, as a workstation would. Reports p50/p95/p99 of the
 client-side latency and frames per second, and the in-process time of
-``solver.estimate.estimate`` on the same frames, so the HTTP overhead shows.
+``rodforce.solver.methods.estimate.estimate`` on the same frames, so the HTTP overhead shows.
 
 Usage::
 
@@ -72,7 +73,7 @@ class Server:
                "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT), **self.extra_env}
         for _attempt in range(3):  # another process may take the free port first
             self.port = free_port()
-            argv = [sys.executable, "-m", "app.cli", "serve", "--host", HOST,
+            argv = [sys.executable, "-m", "rodforce.app.cli", "serve", "--host", HOST,
                     "--port", str(self.port)]
             if self.workers:
                 argv += ["--workers", str(self.workers)]
@@ -145,7 +146,7 @@ def cpu_s(pid: int) -> float:
 # -- frames -------------------------------------------------------------------------------
 def frame_bodies(count: int, seed: int = SEED) -> dict[str, list[dict]]:
     """Request bodies per method for ``count`` simulated planar frames (0.1 mm noise)."""
-    from solver.synthetic import make_cases
+    from rodforce.solver.evaluation.synthetic import make_cases
 
     cases = make_cases(seed, count, family="planar", n_forces=2)
     rng = np.random.default_rng(NOISE_SEED)
@@ -208,12 +209,13 @@ def run_clients(server: Server, bodies: list[bytes], clients: int) -> dict:
 
 
 def in_process_ms(bodies: list[dict], time_limit_ms: float = 5000.0) -> list[float]:
-    """``solver.estimate.estimate`` on the same frames, in this process (one thread):
+    """``rodforce.solver.methods.estimate.estimate`` on the same frames, in this process (one
+    thread):
     validation and problem building excluded, as the solver sees them."""
     import dataclasses
 
-    from app.schemas import EstimateRequest
-    from solver.estimate import estimate, load_methods
+    from rodforce.app.schemas import EstimateRequest
+    from rodforce.solver.methods.estimate import estimate, load_methods
 
     load_methods()
     problems = [dataclasses.replace(EstimateRequest.model_validate(b).to_problem(),
@@ -258,7 +260,8 @@ def main(argv: list[str] | None = None) -> int:
           f"contacts, {NOISE_MM} mm noise, 532 nodes); `known` with the true positions, "
           "`convex` and `global` searching 0-140 mm on a 1 mm grid for up to 2 forces. "
           "Latency is client-side wall time per request on a kept-alive connection; "
-          "in-process is `solver.estimate.estimate` on the same frames in one thread "
+          "in-process is `rodforce.solver.methods.estimate.estimate` on the same frames in "
+          "one thread "
           "(no HTTP, no validation). HTTP overhead = HTTP p50 at concurrency 1 minus "
           "in-process p50. Server CPU = the server process's CPU time over the wall time "
           "(1.0 = one core busy). Single-threaded BLAS.")

@@ -1,4 +1,4 @@
-"""Load test of the real service on loopback (issue 7, item 4).
+"""Load test of the real service on loopback.
 
 Starts ``rodforce serve`` on 127.0.0.1 (see ``benchmarks/latency.py``) and lets many
 more clients than solver workers send frames as fast as they can, each on its own

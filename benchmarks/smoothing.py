@@ -24,11 +24,11 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from solver.estimate import estimate  # noqa: E402
-from solver.evaluation import problem_from_case, score_result  # noqa: E402
-from solver.problem import Smoothing  # noqa: E402
-from solver.scoring import Summary  # noqa: E402
-from solver.synthetic import make_cases  # noqa: E402
+from rodforce.solver.evaluation.runs import problem_from_case, score_result  # noqa: E402
+from rodforce.solver.evaluation.scoring import Summary  # noqa: E402
+from rodforce.solver.evaluation.synthetic import make_cases  # noqa: E402
+from rodforce.solver.methods.estimate import estimate  # noqa: E402
+from rodforce.solver.problem import Smoothing  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -1,4 +1,4 @@
-"""Solver comparison on the problems ``convex`` and ``global`` pose (issue 6, item 2).
+"""Solver comparison on the problems ``convex`` and ``global`` pose.
 
 Usage::
 
@@ -20,22 +20,24 @@ killed at the limit.
 Problems, extracted through the methods' own builders (nothing re-derived; the direct
 path fills the pattern's values exactly as ``relaxation._solve_direct`` does):
 
-- (a) the group-sparse relaxation of :mod:`solver.relaxation` per benchmark frame: the
+- (a) the group-sparse relaxation of :mod:`rodforce.solver.search.relaxation` per benchmark frame:
+the
   SOCP (direct Clarabel matrices of ``_pattern``, as the default ``convex`` path, and the
   CVXPY problem of ``_compile`` for every SOC solver), and the penalized QP the QP-only
   solvers get, at the α that makes it equivalent (α = ρ / λ, λ the SOC multiplier of the
   reference), through CVXPY and, as the matrices CVXPY hands to QP solvers, qpsolvers;
 - (b) the tiny friction QPs of ``known`` and ``global``: recorded as
-  :func:`solver.qp.solve_small_qp` hands them to qpsolvers (Jacobi-scaled), solved again
+  :func:`rodforce.solver.fit.small_qp.solve_small_qp` hands them to qpsolvers (Jacobi-scaled),
+  solved again
   through qpsolvers and through one DPP CVXPY problem per shape;
-- (c) the MIQP of :mod:`solver.miqp` on a 5 mm grid, SCIP only, against the exact
-  support search (:mod:`solver.support_search`) as reference.
+- (c) the MIQP of :mod:`rodforce.solver.search.miqp` on a 5 mm grid, SCIP only, against the exact
+  support search (:mod:`rodforce.solver.search.branch_bound`) as reference.
 
 Residuals are those of the standard form the solver received (CVXPY's canonical cone or
 QP program, the direct Clarabel matrices, or qpsolvers' problem), in ∞-norm; the dual
 residual includes the dual-cone violation. The force error comes from the whole
 ``convex`` pipeline with ``Problem.solver`` set (it takes no tolerances: the pipeline's
-own settings), scored against the simulator's truth by :mod:`solver.scoring`.
+own settings), scored against the simulator's truth by :mod:`rodforce.solver.evaluation.scoring`.
 """
 
 from __future__ import annotations
@@ -69,14 +71,14 @@ from cvxpy.reductions.solvers.qp_solvers.qp_solver import QpSolver  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.run_all import environment_lines  # noqa: E402
-from constraints import ConstraintSet  # noqa: E402
-from solver import relaxation as rl  # noqa: E402
-from solver.estimate import build_model, estimate, load_methods  # noqa: E402
-from solver.evaluation import problem_from_case, score_result  # noqa: E402
-from solver.grid import candidate_grid, noise_sigma_mm  # noqa: E402
-from solver.grid_design import build_grid_system  # noqa: E402
-from solver.scoring import Summary  # noqa: E402
-from solver.synthetic import make_cases  # noqa: E402
+from rodforce.constraints import ConstraintSet  # noqa: E402
+from rodforce.solver.evaluation.runs import problem_from_case, score_result  # noqa: E402
+from rodforce.solver.evaluation.scoring import Summary  # noqa: E402
+from rodforce.solver.evaluation.synthetic import make_cases  # noqa: E402
+from rodforce.solver.methods.estimate import build_model, estimate, load_methods  # noqa: E402
+from rodforce.solver.model.design import build_grid_system  # noqa: E402
+from rodforce.solver.model.grid import candidate_grid, noise_sigma_mm  # noqa: E402
+from rodforce.solver.search import relaxation as rl  # noqa: E402
 
 LEVELS = {"low": 1e-4, "high": 1e-8}
 REFERENCE_TOLS = (1e-10, 1e-9, 1e-8)
@@ -143,7 +145,7 @@ class Run:
 
     part: str  # relaxation | friction | miqp
     form: str  # socp | penalized qp | qp | miqp K=k
-    interface: str  # direct | cvxpy | qpsolvers | solver.miqp
+    interface: str  # direct | cvxpy | qpsolvers | rodforce.solver.search.miqp
     solver: str
     level: str
     problem: str
@@ -492,7 +494,8 @@ def reference_cost(qp: qpsolvers.Problem, offset: float = 0.0) -> float:
 # -- (b) the tiny friction QPs of known / global ------------------------------------------
 @contextlib.contextmanager
 def recording_small_qps(store: list):
-    """Record every QP that :func:`solver.qp.solve_small_qp` hands to qpsolvers, as handed
+    """Record every QP that :func:`rodforce.solver.fit.small_qp.solve_small_qp` hands to qpsolvers,
+    as handed
     (Jacobi-scaled), while the pipeline runs on unchanged."""
     real = qpsolvers.solve_qp
 
@@ -581,7 +584,8 @@ def friction_runs(frame: Frame, names: set[str], cap: int | None, log) -> list[R
     return runs
 
 
-# -- (c) the MIQP of solver.miqp ---------------------------------------------------------
+# -- (c) the MIQP of rodforce.solver.search.miqp
+# ---------------------------------------------------------
 MIQP_GRID_MM = 5.0
 _WARM = {"miqp": False}
 
@@ -589,9 +593,9 @@ _WARM = {"miqp": False}
 def miqp_runs(frame: Frame, limit_s: float, log) -> list[Run]:
     """SCIP on the mixed-integer form, one solve per number of forces, checked against
     the exact support search on the same grid (its residual is the reference cost)."""
-    from solver.exact_supports import LocalGram
-    from solver.miqp import SCIP_PARAMS, solve_miqp
-    from solver.support_search import enumerate_bounds, search_size
+    from rodforce.solver.search.bounds import LocalGram
+    from rodforce.solver.search.branch_bound import enumerate_bounds, search_size
+    from rodforce.solver.search.miqp import SCIP_PARAMS, solve_miqp
 
     prob = frame_problem(frame, "global", grid_mm=MIQP_GRID_MM, max_forces=2)
     model = build_model(prob)
@@ -616,7 +620,7 @@ def miqp_runs(frame: Frame, limit_s: float, log) -> list[Run]:
             except Exception as exc:
                 r, note = None, f"{type(exc).__name__}: {exc}"[:80]
             ms = (time.perf_counter() - t0) * 1e3
-            run = Run("miqp", f"miqp K={K}", "solver.miqp", "scip", level,
+            run = Run("miqp", f"miqp K={K}", "rodforce.solver.search.miqp", "scip", level,
                       f"{frame.name}/K{K}", r is not None and note in ("optimal", "gaplimit"),
                       ms, note=note)
             if r is not None:
@@ -911,7 +915,8 @@ def run_benchmark(frames: list[Frame], names: set[str] | None = None, parts=ALL_
 
 PART_TITLES = {"relaxation": "(a) Convex relaxation of `convex` (one per frame)",
                "friction": "(b) Friction QPs of `known` / `global` (per support)",
-               "miqp": f"(c) MIQP of `solver.miqp` ({MIQP_GRID_MM:g} mm grid), SCIP"}
+               "miqp": f"(c) MIQP of `rodforce.solver.search.miqp` ({MIQP_GRID_MM:g} mm grid), "
+                       "SCIP"}
 
 METHOD_NOTES = """\
 qpbenchmark's method on this project's problems. **Success**: the solver reports success
@@ -960,7 +965,8 @@ def report(res: Results, command: str, names: set[str], figures: list[Path]) -> 
     if res.pipeline:
         lines += ["## Force error of the whole pipeline per `Problem.solver`", "",
                   pipeline_table(res.pipeline), "",
-                  "Scored against the simulator's ground truth (`solver.scoring`) over the "
+                  "Scored against the simulator's ground truth "
+                  "(`rodforce.solver.evaluation.scoring`) over the "
                   "frames the requested solver answered: a frame killed at the per-frame limit "
                   "(timeouts) or answered by `estimate`'s fallback chain (fell back) is left "
                   "out, so rows may average different frames. `global` rows: "

@@ -24,9 +24,9 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from solver.estimate import estimate  # noqa: E402
-from solver.evaluation import problem_from_case  # noqa: E402
-from solver.synthetic import make_cases  # noqa: E402
+from rodforce.solver.evaluation.runs import problem_from_case  # noqa: E402
+from rodforce.solver.evaluation.synthetic import make_cases  # noqa: E402
+from rodforce.solver.methods.estimate import estimate  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -20,10 +20,10 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from solver.estimate import estimate  # noqa: E402
-from solver.evaluation import problem_from_case, score_result  # noqa: E402
-from solver.scoring import Summary  # noqa: E402
-from solver.synthetic import make_cases  # noqa: E402
+from rodforce.solver.evaluation.runs import problem_from_case, score_result  # noqa: E402
+from rodforce.solver.evaluation.scoring import Summary  # noqa: E402
+from rodforce.solver.evaluation.synthetic import make_cases  # noqa: E402
+from rodforce.solver.methods.estimate import estimate  # noqa: E402
 
 FAMILIES = ("planar", "soft_tip", "3d")
 SEED = 4242

@@ -1,7 +1,7 @@
-"""Per-frame time of ``global`` (and ``paper`` on the same frames) — issue 4, item 6.
+"""Per-frame time of ``global`` (and ``paper`` on the same frames).
 
 532 nodes, a 1 mm grid over the paper's 0–140 mm search range, 0.1 mm noise, one
-thread, in-process (``solver.estimate.estimate`` end to end: preprocessing, grid,
+thread, in-process (``rodforce.solver.methods.estimate.estimate`` end to end: preprocessing, grid,
 search, polish, final fit). Two settings:
 
 - 2 forces: frames with two true forces, ``max_forces = 2`` (target: median ≤ 20 ms);
@@ -31,9 +31,9 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from solver.estimate import METHODS, estimate, load_methods  # noqa: E402
-from solver.evaluation import problem_from_case  # noqa: E402
-from solver.synthetic import make_cases  # noqa: E402
+from rodforce.solver.evaluation.runs import problem_from_case  # noqa: E402
+from rodforce.solver.evaluation.synthetic import make_cases  # noqa: E402
+from rodforce.solver.methods.estimate import METHODS, estimate, load_methods  # noqa: E402
 
 SEED = 2718
 SETTINGS = (("2 forces", "planar", 2, 20.0), ("3 forces", "three_forces", 3, 300.0))
@@ -82,7 +82,7 @@ def main(frames: int = 25) -> None:
             print(f"{label:9s} paper / global time (medians): "
                   f"{medians['paper'] / medians['global']:.1f}x")
         else:
-            print(f"{label:9s} paper / global: solver.paper not available")
+            print(f"{label:9s} paper / global: rodforce.solver.methods.paper not available")
 
 
 if __name__ == "__main__":

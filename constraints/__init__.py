@@ -1,4 +1,4 @@
-"""Backend-neutral constraint objects (DESIGN §3).
+"""Backend-neutral constraint objects.
 
 Each constraint knows its meaning, states itself to every backend (linear
 inequalities on stacked force vectors for qpsolvers-style solvers, CVXPY
@@ -9,20 +9,19 @@ on a result, so the response can report the worst violation per constraint.
 - (ii) :class:`MinSpacing`;
 - (iii) :class:`FrictionCone` (bowtie in 2D, outside of a cone in 3D);
 - (iv) :class:`SlidingDirection`;
-- (v) :class:`ForceCount`, :class:`ForceBounds`, :class:`SearchRange`.
+- (v) :class:`ForceCount`, :class:`SearchRange`.
 
 :class:`ConstraintSet` bundles them for one problem.
 """
 
-from constraints.bounds import ForceBounds, SearchRange
-from constraints.count import ForceCount
-from constraints.friction import FrictionCone, SlidingDirection
-from constraints.set import ConstraintSet
-from constraints.spacing import MinSpacing
+from rodforce.constraints.bounds import SearchRange
+from rodforce.constraints.count import ForceCount
+from rodforce.constraints.friction import FrictionCone, SlidingDirection
+from rodforce.constraints.set import ConstraintSet
+from rodforce.constraints.spacing import MinSpacing
 
 __all__ = [
     "ConstraintSet",
-    "ForceBounds",
     "ForceCount",
     "FrictionCone",
     "MinSpacing",

@@ -1,9 +1,4 @@
-"""Force bounds and the contact search range (constraint v, DESIGN §3).
-
-:class:`ForceBounds` caps each force's magnitude, ``‖F_k‖ ≤ F_max`` (mN): a second-order
-cone in CVXPY, a box ``|F_kc| ≤ F_max`` (an outer polyhedral bound, exact on the
-checked violation) for linear-only backends, and the big-M of a mixed-integer
-formulation (``‖F_j‖ ≤ F_max z_j``).
+"""The contact search range (constraint v).
 
 :class:`SearchRange` is the interval ``[lo, hi]`` (mm from the tip) where contacts
 are sought. Default: the tip to 10 mm short of the proximal end (the last few
@@ -16,53 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rodforce.errors import InputError
+
 DEFAULT_BASE_MARGIN_MM = 10.0
-
-
-@dataclass(frozen=True)
-class ForceBounds:
-    """``‖F_k‖ ≤ max_mN`` for every force; ``max_mN=None``: unbounded.
-
-    Rows and CVXPY forms act on stacked forces ``x = [F_1, …, F_K]`` (K*d,) mN or a
-    (K, d) variable.
-    """
-
-    max_mN: float | None = None
-    name: str = "force_bounds"
-
-    def __post_init__(self) -> None:
-        if self.max_mN is not None and not (np.isfinite(self.max_mN) and self.max_mN > 0):
-            raise ValueError(f"force_bounds.max_mN: must be a finite number > 0, got {self.max_mN}")
-
-    def violation(self, forces: np.ndarray) -> float:
-        """Largest ``‖F_k‖ − max_mN`` (mN) over forces (K, d); 0 when satisfied."""
-        forces = np.asarray(forces, dtype=float)
-        if self.max_mN is None or forces.size == 0:
-            return 0.0
-        return float(max(0.0, np.max(np.linalg.norm(forces, axis=1)) - self.max_mN))
-
-    def feasible(self, forces: np.ndarray, tol_mN: float = 1e-6) -> bool:
-        return self.violation(forces) <= tol_mN
-
-    def linear_rows(self, K: int, d: int) -> tuple[np.ndarray, np.ndarray]:
-        """Box ``|x_i| ≤ max_mN`` as ``G x ≤ h`` (2 K d rows); an outer bound of the ball."""
-        n = K * d
-        if self.max_mN is None:
-            return np.zeros((0, n)), np.zeros(0)
-        eye = np.eye(n)
-        return np.vstack([eye, -eye]), np.full(2 * n, float(self.max_mN))
-
-    def cvxpy(self, F) -> list:
-        """``‖F_k‖₂ ≤ max_mN`` per row of a (K, d) CVXPY expression ``F``."""
-        import cvxpy as cp
-
-        if self.max_mN is None:
-            return []
-        return [cp.norm(F, 2, axis=1) <= self.max_mN]
-
-    def big_m(self, fallback_mN: float) -> float:
-        """The bound to use as big-M in ``‖F_j‖ ≤ M z_j``: ``max_mN`` or ``fallback_mN``."""
-        return float(self.max_mN if self.max_mN is not None else fallback_mN)
 
 
 @dataclass(frozen=True)
@@ -75,10 +26,10 @@ class SearchRange:
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lo_mm) and np.isfinite(self.hi_mm)):
-            raise ValueError("contacts.search_range_mm: bounds must be finite")
+            raise InputError("contacts.search_range_mm", "bounds must be finite")
         if not 0 <= self.lo_mm < self.hi_mm:
-            raise ValueError(
-                "contacts.search_range_mm: must be [s_min, s_max] with 0 <= s_min < s_max, "
+            raise InputError(
+                "contacts.search_range_mm", "must be [s_min, s_max] with 0 <= s_min < s_max, "
                 f"got [{self.lo_mm}, {self.hi_mm}]"
             )
 
@@ -99,13 +50,13 @@ class SearchRange:
                 hi = length_mm
             return cls(0.0, float(hi))
         if len(search_range_mm) != 2:
-            raise ValueError("contacts.search_range_mm: must be [s_min, s_max]")
+            raise InputError("contacts.search_range_mm", "must be [s_min, s_max]")
         lo, hi = (float(v) for v in search_range_mm)
         # Arclength of the smoothed curve differs from the nominal length by a
         # fraction of a millimetre; tolerate that much.
         if hi > length_mm + 0.5:
-            raise ValueError(
-                f"contacts.search_range_mm: s_max {hi:.1f} mm lies beyond the instrument "
+            raise InputError(
+                "contacts.search_range_mm", f"s_max {hi:.1f} mm lies beyond the instrument "
                 f"(length {length_mm:.1f} mm from the tip)"
             )
         return cls(lo, min(hi, float(length_mm)))

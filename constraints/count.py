@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rodforce.errors import InputError
+
 
 @dataclass(frozen=True)
 class ForceCount:
@@ -35,12 +37,12 @@ class ForceCount:
 
     def __post_init__(self) -> None:
         if self.k_min < 0:
-            raise ValueError(f"contacts.min_forces: must be >= 0, got {self.k_min}")
+            raise InputError("contacts.min_forces", f"must be >= 0, got {self.k_min}")
         if self.k_max < 1:
-            raise ValueError(f"contacts.max_forces: must be >= 1, got {self.k_max}")
+            raise InputError("contacts.max_forces", f"must be >= 1, got {self.k_max}")
         if self.k_min > self.k_max:
-            raise ValueError(
-                f"contacts.min_forces: {self.k_min} exceeds contacts.max_forces {self.k_max}"
+            raise InputError(
+                "contacts.min_forces", f"{self.k_min} exceeds contacts.max_forces {self.k_max}"
             )
 
     def sizes(self) -> range:
@@ -58,10 +60,9 @@ class ForceCount:
     def check_fits(self, max_count: int, field: str = "contacts.min_forces") -> None:
         """Raise when ``k_min`` contacts cannot fit (``max_count`` from spacing and range)."""
         if self.k_min > max_count:
-            raise ValueError(
-                f"{field}: {self.k_min} forces cannot fit in the search range at the "
-                f"minimum spacing (at most {max_count})"
-            )
+            raise InputError(
+                field, f"{self.k_min} forces cannot fit in the search range at the "
+                f"minimum spacing (at most {max_count})")
 
     def linear_rows(self, M: int) -> tuple[np.ndarray, np.ndarray]:
         """``G z ≤ h`` (2 rows) on M candidate binaries or their relaxation."""

@@ -1,4 +1,4 @@
-"""All constraints of one problem, bundled (DESIGN §3).
+"""All constraints of one problem, bundled.
 
 :class:`ConstraintSet` is what a method asks for: built once per problem from the
 request (:meth:`ConstraintSet.from_problem`), it validates that the limits agree with
@@ -13,21 +13,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from constraints.bounds import ForceBounds, SearchRange
-from constraints.count import ForceCount
-from constraints.friction import FrictionCone, SlidingDirection
-from constraints.spacing import MinSpacing
+from rodforce.constraints.bounds import SearchRange
+from rodforce.constraints.count import ForceCount
+from rodforce.constraints.friction import FrictionCone, SlidingDirection
+from rodforce.constraints.spacing import MinSpacing
+from rodforce.errors import InputError
 
 
 @dataclass(frozen=True)
 class ConstraintSet:
-    """Friction (iii), sliding (iv), spacing (ii), count, force bounds and range (v)."""
+    """Friction (iii), sliding (iv), spacing (ii), count and range (v)."""
 
     friction: FrictionCone
     sliding: SlidingDirection
     spacing: MinSpacing
     count: ForceCount
-    bounds: ForceBounds
     search_range: SearchRange
 
     def __post_init__(self) -> None:
@@ -36,9 +36,8 @@ class ConstraintSet:
 
     @classmethod
     def from_problem(cls, problem, length_mm: float) -> ConstraintSet:
-        """Constraints of a :class:`solver.problem.Problem` on an instrument of ``length_mm``.
-
-        A force bound is taken from ``problem.contacts.max_force_mN`` when present.
+        """Constraints of a :class:`rodforce.solver.problem.Problem` on an instrument of
+        ``length_mm``.
 
         Raises
         ------
@@ -48,25 +47,20 @@ class ConstraintSet:
         c, f = problem.contacts, problem.friction
         mu = f.coefficient
         if mu is not None and not (np.isfinite(mu) and mu >= 0):
-            raise ValueError(f"friction.coefficient: must be >= 0, got {mu}")
+            raise InputError("friction.coefficient", f"must be >= 0, got {mu}")
         if f.sliding not in ("unknown", "inserting", "retracting", "none"):
-            raise ValueError(f"friction.sliding: unknown value {f.sliding!r}")
+            raise InputError("friction.sliding", f"unknown value {f.sliding!r}")
         return cls(
             friction=FrictionCone(mu),
             sliding=SlidingDirection(f.sliding),
             spacing=MinSpacing(float(c.min_spacing_mm)),
             count=ForceCount(int(c.min_forces), int(c.max_forces)),
-            bounds=ForceBounds(getattr(c, "max_force_mN", None)),
             search_range=SearchRange.for_instrument(c.search_range_mm, length_mm),
         )
 
     def structure_key(self) -> tuple:
-        """What shapes a compiled problem: friction on/off and μ, sliding rule, force bound."""
-        return (
-            self.friction.mu,
-            self.sliding.sliding,
-            self.bounds.max_mN,
-        )
+        """What shapes a compiled problem: friction on/off and μ, sliding rule."""
+        return (self.friction.mu, self.sliding.sliding)
 
     def feasible_support(self, s_mm: np.ndarray) -> bool:
         """Spacing, count and range on a support (forces are checked by :meth:`violations`)."""
@@ -95,6 +89,5 @@ class ConstraintSet:
             self.sliding.name: self.sliding.violation(forces, tangents),
             self.spacing.name: self.spacing.violation(s_mm),
             self.count.name: self.count.violation(s_mm),
-            self.bounds.name: self.bounds.violation(forces),
             self.search_range.name: self.search_range.violation(s_mm),
         }

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rodforce.errors import InputError
+
 
 @dataclass(frozen=True)
 class MinSpacing:
@@ -38,8 +40,8 @@ class MinSpacing:
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.min_spacing_mm) or self.min_spacing_mm < 0:
-            raise ValueError(
-                f"contacts.min_spacing_mm: must be a finite number >= 0, "
+            raise InputError(
+                "contacts.min_spacing_mm", f"must be a finite number >= 0, "
                 f"got {self.min_spacing_mm}"
             )
 

@@ -1,6 +1,6 @@
 # syntax=docker/dockerfile:1
 # rodforce service image. Build from the repository root:
-#   docker build -f docker/Dockerfile -t rodforce:0.1.0 .
+#   docker build -f docker/Dockerfile -t rodforce:0.2.0 .
 # Every wheel is built and installed at build time; the running container fetches
 # nothing (it is meant for a hospital network without internet access).
 
@@ -12,13 +12,16 @@ ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /src
 COPY pyproject.toml README.md ./
+COPY rodforce ./rodforce
 COPY app ./app
 COPY solver ./solver
 COPY constraints ./constraints
-# The project's wheel plus a wheel for every dependency. Binary wheels only for the
-# dependencies: the slim image has no compiler, and none should be needed.
+# The project's wheel plus a wheel for every dependency of the service and of every
+# solver it lists. Binary wheels only for the dependencies: the slim image has no
+# compiler, and none should be needed.
 RUN python -m pip wheel --no-deps --wheel-dir /wheels . \
- && python -m pip wheel --only-binary=:all: --wheel-dir /wheels /wheels/rodforce-*.whl
+ && python -m pip wheel --only-binary=:all: --wheel-dir /wheels \
+        "$(ls /wheels/rodforce-*.whl)[service,solvers,scip]"
 
 # ---------------------------------------------------------------- runtime
 FROM ${PYTHON_IMAGE} AS runtime
@@ -32,17 +35,24 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     OPENBLAS_NUM_THREADS=1 \
     MKL_NUM_THREADS=1 \
     OMP_NUM_THREADS=1 \
-    # matplotlib (a dependency) would otherwise try to write to $HOME
-    MPLCONFIGDIR=/tmp/matplotlib \
     RODFORCE_EXAMPLE_FILE=/opt/rodforce/examples/frame_known.json
+# Shared libraries the solver wheels link against and slim images lack: OpenMP for
+# ProxQP/HiGHS/SCIP (without it proxsuite fails to import: libgomp.so.1).
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends libgomp1 \
+ && rm -rf /var/lib/apt/lists/*
 RUN groupadd --system --gid 10001 rodforce \
  && useradd --system --uid 10001 --gid rodforce --no-create-home \
             --home-dir /nonexistent --shell /usr/sbin/nologin rodforce
 # Offline install from the wheels of the build stage (bind-mounted: no copy in a layer).
 RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
-    python -m pip install --no-index --find-links=/wheels rodforce
+    python -m pip install --no-index --find-links=/wheels "rodforce[service,solvers,scip]"
 COPY --chown=root:root examples/frame_known.json examples/frame_unknown.json \
      /opt/rodforce/examples/
+COPY --chown=root:root docker/smoke.py /opt/rodforce/smoke.py
+# Build-time smoke test: one frame with every solver the service lists must be answered
+# by that solver (fails the build otherwise), as the unprivileged user that runs it.
+RUN cd /opt/rodforce && su -s /bin/sh -c "python smoke.py examples/frame_unknown.json" rodforce
 USER 10001:10001
 WORKDIR /opt/rodforce
 EXPOSE 8000

@@ -4,7 +4,7 @@ name: rodforce
 
 services:
   rodforce:
-    image: rodforce:0.1.0
+    image: rodforce:0.2.0
     build:
       context: ..
       dockerfile: docker/Dockerfile

@@ -50,7 +50,7 @@ def _dump(obj) -> str:
 
 def build() -> dict[str, str]:
     """File name -> file text, for every example file."""
-    from solver.synthetic import make_cases
+    from rodforce.solver.evaluation.synthetic import make_cases
 
     case = make_cases(SEED, 1, family="planar", n_forces=2)[0]
     points = case.noisy_points(NOISE_MM, np.random.default_rng(NOISE_SEED))
@@ -76,7 +76,8 @@ def build() -> dict[str, str]:
     }
     truth = {
         "about": "True contact forces of the example frame (nonlinear simulator, "
-                 f"solver.synthetic seed {SEED}, noise {NOISE_MM} mm seed {NOISE_SEED})",
+                 f"rodforce.solver.evaluation.synthetic seed {SEED}, noise {NOISE_MM} mm "
+                 f"seed {NOISE_SEED})",
         "mu": round(case.mu, 4),
         "forces": [
             {"s_mm": round(float(s), 3), "force_mN": _round(f, 3),

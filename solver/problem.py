@@ -12,6 +12,8 @@ from typing import Literal
 
 import numpy as np
 
+from rodforce.errors import InputError
+
 Method = Literal["auto", "known", "paper", "convex", "global"]
 Sliding = Literal["unknown", "inserting", "retracting", "none"]
 
@@ -60,7 +62,7 @@ class Smoothing:
     """Centerline preprocessing: Savitzky–Golay smoothing window (mm) and order.
 
     ``window_mm=None`` chooses the window from the noise estimated on the points
-    (see :func:`solver.preprocess.auto_window_mm`).
+    (see :func:`rodforce.solver.model.preprocess.auto_window_mm`).
     """
 
     method: Literal["savgol", "none"] = "savgol"
@@ -93,6 +95,42 @@ class Problem:
     solver: str | None = None
     time_limit_ms: float | None = None
     relinearize_iterations: int = 25
+    max_grid_candidates: int | None = None
+    """A deployment's cap on the search grid (the library's own cap is
+    :data:`rodforce.solver.model.grid.MAX_CANDIDATES`); exceeding it raises
+    :class:`rodforce.errors.LimitExceeded`."""
+
+    def validate(self) -> None:
+        """Check every number of the problem; raise :class:`rodforce.errors.InputError`
+        naming the field (the same checks and messages as the HTTP schemas)."""
+        from rodforce.solver import checks
+
+        checks.check_points_mm(self.points_mm, "centerline.points")
+        dim = np.shape(self.points_mm)[1]
+        checks.check_stiffness(self.stiffness_table)
+        if self.rest_points_mm is not None:
+            checks.check_points_mm(self.rest_points_mm, "instrument.rest_shape.points",
+                                   min_points=3)
+            if np.shape(self.rest_points_mm)[1] != dim:
+                raise InputError("instrument.rest_shape.points",
+                                 f"need {dim} coordinates per point")
+        a, c, f = self.anchor, self.contacts, self.friction
+        checks.check_anchor(a.mode, a.position_mm, a.tangent, dim)
+        checks.check_contacts(c.known_positions_mm, c.min_forces, c.max_forces,
+                              c.min_spacing_mm, c.search_range_mm, c.grid_spacing_mm)
+        if self.method not in ("auto", "known", "paper", "convex", "global"):
+            raise InputError("method", f"unknown method {self.method!r} (auto, known, "
+                                       "paper, convex, global)")
+        if self.method == "known" and not c.known_positions_mm:
+            raise InputError("contacts.known_positions_mm", "method 'known' needs positions")
+        if f.coefficient is not None and not (np.isfinite(f.coefficient)
+                                              and 0 <= f.coefficient <= 2):
+            raise InputError("friction.coefficient", f"must be 0 to 2, got {f.coefficient}")
+        if f.sliding not in ("unknown", "inserting", "retracting", "none"):
+            raise InputError("friction.sliding", f"unknown value {f.sliding!r}")
+        if self.time_limit_ms is not None and not (np.isfinite(self.time_limit_ms)
+                                                   and self.time_limit_ms > 0):
+            raise InputError("time_limit_ms", f"must be > 0, got {self.time_limit_ms}")
 
 
 @dataclass

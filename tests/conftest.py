@@ -22,7 +22,7 @@ if os.environ.get("HYPOTHESIS_PROFILE"):
 
 @functools.cache
 def cached_cases(seed: int, count: int, family: str, n_forces: int | None = None) -> tuple:
-    from solver.synthetic import make_cases
+    from rodforce.solver.evaluation.synthetic import make_cases
 
     kw = {} if n_forces is None else {"n_forces": n_forces}
     return tuple(make_cases(seed, count, family=family, **kw))

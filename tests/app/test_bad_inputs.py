@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tests.app.conftest import fields_of
+from tests.helpers import fields_of
 
 
 def _set(body: dict, path: str, value) -> dict:
@@ -181,7 +181,7 @@ def test_bad_input_is_422_naming_the_field(client, known, name, case, field):
 
 
 def test_too_many_nodes_is_422(known):
-    from tests.app.conftest import running_app
+    from tests.helpers import running_app
 
     with running_app(workers=1, max_nodes=100) as c:
         r = c.post("/v1/estimate", json=known)
@@ -191,7 +191,7 @@ def test_too_many_nodes_is_422(known):
 
 
 def test_unavailable_method_is_422_naming_method(client, unknown, monkeypatch):
-    from solver import estimate as est
+    from rodforce.solver.methods import estimate as est
 
     est.load_methods()
     monkeypatch.delitem(est.METHODS, "convex")

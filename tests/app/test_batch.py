@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.app.conftest import fields_of, running_app
+from tests.helpers import fields_of, running_app
 
 
 def _batch(known: dict, frames: list[dict]) -> dict:

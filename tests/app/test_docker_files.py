@@ -6,8 +6,7 @@ import fnmatch
 import json
 import re
 
-from tests.app.conftest import REPO
-from tests.app.test_live_server import instructions, runtime_stage
+from tests.helpers import REPO, instructions, runtime_stage
 
 COMPOSE = (REPO / "docker" / "compose.yaml").read_text()
 
@@ -30,8 +29,11 @@ def test_runtime_installs_offline_and_fetches_nothing():
     runs = " ".join(rest for word, rest in stage if word == "RUN")
     assert "--no-index" in runs and "--find-links=/wheels" in runs
     text = " ".join(rest for _, rest in stage)
-    for tool in ("curl ", "wget ", "apt-get install", "git clone"):
+    for tool in ("curl ", "wget ", "git clone", "pip download"):
         assert tool not in text, tool
+    # Debian packages at build time only, and only the shared libraries the wheels need.
+    apt = re.findall(r"apt-get install ([^&]*)", text)
+    assert [a.split() for a in apt] == [["-y", "--no-install-recommends", "libgomp1"]]
     health = dict(stage)["HEALTHCHECK"]
     assert "/healthz" in health and '"python"' in health
 
@@ -58,6 +60,7 @@ def test_every_copied_file_exists_and_is_in_the_build_context():
             parts = [p for p in rest.split() if not p.startswith("--")]
             sources += parts[:-1]
     assert "pyproject.toml" in sources and "examples/frame_known.json" in sources
+    assert {"rodforce", "app", "solver", "constraints", "docker/smoke.py"} <= set(sources)
     for src in sources:
         assert (REPO / src).exists(), src
         assert not _ignored(src, patterns), src
@@ -76,3 +79,23 @@ def test_compose_is_locked_down():
     test_line = next(ln for ln in COMPOSE.splitlines() if "test:" in ln)
     argv = json.loads(test_line.split("test:", 1)[1])
     assert argv[:2] == ["CMD", "python"]
+
+
+import pytest  # noqa: E402
+
+
+@pytest.mark.slow
+def test_the_image_smoke_test_passes_here():
+    """The build-time smoke test (every listed solver answers the example itself) runs
+    as the image runs it."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, str(REPO / "docker" / "smoke.py"),
+                           str(REPO / "examples" / "frame_unknown.json")],
+                          capture_output=True, text=True, timeout=600, check=False)
+    lines = [json.loads(ln) for ln in proc.stdout.splitlines()]
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    solves = {ln["solve"] for ln in lines}
+    assert {"convex/clarabel", "convex/osqp", "global/exact"} <= solves
+    assert all(ln["ok"] for ln in lines)

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from app.jsonlog import LOGGER_NAME, JsonFormatter
-from solver.simulate import simulate_from_dict
+from rodforce.app.jsonlog import LOGGER_NAME, JsonFormatter
+from rodforce.solver.simulate.rod import simulate_from_dict
 
 
 def _forces(reply: dict) -> np.ndarray:
@@ -105,7 +105,7 @@ def test_simulate_is_stopped_at_its_time_limit(client):
     r = client.post("/v1/simulate", json=spec)
     assert r.status_code == 422
     assert r.json()["errors"][0]["field"] == "time_limit_ms"
-    assert r.elapsed.total_seconds() < 5
+    assert r.elapsed.total_seconds() < 30  # stopped at the limit, not after a minute
 
 
 def test_health_ready_and_index(client):

@@ -7,8 +7,8 @@ import json
 import subprocess
 import sys
 
-from app.schemas import EstimateRequest
-from tests.app.conftest import EXAMPLES
+from rodforce.app.schemas import EstimateRequest
+from tests.helpers import EXAMPLES
 
 
 def _module():

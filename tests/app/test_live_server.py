@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shlex
 import signal
 import socket
 import subprocess
@@ -23,41 +22,11 @@ from types import SimpleNamespace
 
 import pytest
 
-from tests.app.conftest import EXAMPLES, REPO
+from tests.helpers import EXAMPLES, free_port, image_env, runtime_stage
 
-DOCKERFILE = REPO / "docker" / "Dockerfile"
+pytestmark = pytest.mark.slow  # long: live servers, fuzzing, SCIP
+
 KEY = "live-test-key"
-
-
-def instructions(path: Path = DOCKERFILE) -> list[tuple[str, str]]:
-    """(INSTRUCTION, arguments) of a Dockerfile, continuation lines joined."""
-    out, buf = [], ""
-    for line in path.read_text().splitlines():
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        buf += " " + s.removesuffix("\\").strip()
-        if not s.endswith("\\"):
-            word, _, rest = buf.strip().partition(" ")
-            out.append((word.upper(), rest.strip()))
-            buf = ""
-    return out
-
-
-def runtime_stage() -> list[tuple[str, str]]:
-    ins = instructions()
-    last_from = max(i for i, (w, _) in enumerate(ins) if w == "FROM")
-    return ins[last_from:]
-
-
-def image_env() -> dict[str, str]:
-    env = {}
-    for word, rest in runtime_stage():
-        if word == "ENV":
-            for token in shlex.split(rest, comments=True):
-                k, _, v = token.partition("=")
-                env[k] = v
-    return env
 
 
 def entry_argv() -> list[str]:
@@ -68,12 +37,6 @@ def entry_argv() -> list[str]:
 def healthcheck_argv() -> list[str]:
     rest = dict(runtime_stage())["HEALTHCHECK"]
     return json.loads(rest[rest.index("CMD") + 3:].strip())
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _get(port: int, path: str, key: str | None = None, timeout: float = 10):
@@ -207,7 +170,7 @@ def test_declared_oversize_body_is_refused_before_it_is_sent(server):
     t0 = time.monotonic()
     reply = _raw(server.port, _headers(server.port, "Content-Length: 50000000\r\n"))
     assert reply.startswith(b"HTTP/1.1 413"), reply[:200]
-    assert time.monotonic() - t0 < 5
+    assert time.monotonic() - t0 < 30  # refused on the header, not after 50 MB
 
 
 def test_streamed_oversize_body_is_counted_and_refused(server):

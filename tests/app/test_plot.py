@@ -8,10 +8,10 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from app.cli import main as cli_main
-from app.plot import plot_frame
-from solver.estimate import estimate
-from solver.evaluation import problem_from_case
+from rodforce.app.cli import main as cli_main
+from rodforce.app.plot import plot_frame
+from rodforce.solver.evaluation.runs import problem_from_case
+from rodforce.solver.methods.estimate import estimate
 
 RED = np.array([0.839, 0.153, 0.157])  # tab:red, the estimated forces
 
@@ -71,7 +71,7 @@ def test_cli_plot_writes_png(cases, tmp_path, capsys):
 def test_estimated_positions_show_their_interval(cases):
     """A search method's force is labelled with its position interval, and the stretch
     of the shape inside it is the one drawn as a band (ends at lo and hi)."""
-    from app.plot import _interval_segments, _label
+    from rodforce.app.plot import _interval_segments, _label
 
     case = cases(5, 1, "planar")[0]
     pts = case.noisy_points(0.1, np.random.default_rng(5))

@@ -7,8 +7,8 @@ import threading
 
 import pytest
 
-from app.pool import QueueFull, SolverPool
-from app.settings import Settings
+from rodforce.app.pool import QueueFull, SolverPool
+from rodforce.app.settings import Settings
 
 
 def test_pool_admits_workers_plus_queue_then_refuses():
@@ -79,7 +79,7 @@ def test_bad_setting_names_the_variable(var, value):
 
 
 def test_serve_exits_2_on_bad_settings(monkeypatch, capsys):
-    from app.server import serve
+    from rodforce.app.server import serve
 
     monkeypatch.setenv("RODFORCE_MAX_BODY_MB", "lots")
     with pytest.raises(SystemExit) as exc:

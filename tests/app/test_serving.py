@@ -9,8 +9,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from app import middleware
-from tests.app.conftest import fields_of, running_app
+from rodforce.app import middleware
+from rodforce.errors import InputError
+from tests.helpers import fields_of, running_app
 
 KEY = "correct horse battery staple"
 
@@ -145,7 +146,7 @@ def single():
 @pytest.mark.parametrize(("exc", "status", "field"), [
     (RuntimeError("no feasible forces for this support"), 422, "solver"),
     (ZeroDivisionError("float division by zero"), 422, "solver"),
-    (ValueError("contacts.search_range_mm: empty after clipping"), 422,
+    (InputError("contacts.search_range_mm", "empty after clipping"), 422,
      "contacts.search_range_mm"),
     (KeyError("bug"), 500, None),
 ])

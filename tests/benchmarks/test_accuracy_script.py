@@ -2,35 +2,21 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _load(name: str):
-    if str(ROOT) not in sys.path:
-        sys.path.insert(0, str(ROOT))
-    path = ROOT / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"_bench_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses resolve annotations through sys.modules
-    spec.loader.exec_module(mod)
-    return mod
+from tests.helpers import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def accuracy():
-    return _load("accuracy")
+    return load_benchmark("accuracy")
 
 
 def test_known_report_has_table_one(accuracy, tmp_path, capsys):
-    from solver.scoring import Summary
+    from rodforce.solver.evaluation.scoring import Summary
 
     code = accuracy.main(["--method", "known,no_such_method", "--family", "planar",
                           "--noise", "0.1", "--frames", "2", "--out", str(tmp_path)])
@@ -72,7 +58,7 @@ def test_tiers_parse_and_noise_is_per_frame(accuracy):
 
 
 def test_run_all_lists_and_records_environment():
-    run_all = _load("run_all")
+    run_all = load_benchmark("run_all")
     lines = "\n".join(run_all.environment_lines("python x.py --quick"))
     for needle in ("date:", "python 3", "numpy ", "cvxpy ", "`python x.py --quick`"):
         assert needle in lines
@@ -84,13 +70,14 @@ def test_a_broken_method_module_does_not_stop_the_others(accuracy, monkeypatch):
         raise NameError("name 'MAX_STEPS' is not defined")
 
     def fake_import(mod):
-        if mod == "solver.paper":
+        if mod == "rodforce.solver.methods.paper":
             raise NameError("name 'MAX_STEPS' is not defined")
-        if mod == "solver.miqp":
+        if mod == "rodforce.solver.search.miqp":
             raise ModuleNotFoundError(f"No module named {mod!r}", name=mod)
 
     monkeypatch.setattr(accuracy._estimate, "load_methods", broken_load)
     monkeypatch.setattr(accuracy.importlib, "import_module", fake_import)
     errors = accuracy.load_methods_safely()
-    assert list(errors) == ["solver.paper"] and "MAX_STEPS" in errors["solver.paper"]
+    paper = "rodforce.solver.methods.paper"
+    assert list(errors) == [paper] and "MAX_STEPS" in errors[paper]
     accuracy._estimate.load_methods()  # now a no-op: estimate() no longer re-raises

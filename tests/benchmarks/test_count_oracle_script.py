@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from tests.benchmarks.test_accuracy_script import _load
+from tests.helpers import load_benchmark
 
 
 def test_told_the_count_is_always_right(capsys) -> None:
-    bench = _load("count_oracle")
+    bench = load_benchmark("count_oracle")
     assert bench.main(["--family", "three_forces,planar", "--frames", "2"]) == 0
     out = capsys.readouterr().out
     rows = [[c.strip() for c in r.split("|")[1:-1]] for r in out.splitlines()

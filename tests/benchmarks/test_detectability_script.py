@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from tests.benchmarks.test_accuracy_script import _load
+from tests.helpers import load_benchmark
 
 
 def test_rows_add_up(capsys) -> None:
-    bench = _load("detectability")
+    bench = load_benchmark("detectability")
     assert bench.main(["--method", "global", "--family", "three_forces,planar",
                        "--frames", "2", "--seed", "4345"]) == 0
     rows = [r.split("|")[1:-1] for r in capsys.readouterr().out.splitlines()
@@ -23,6 +23,6 @@ def test_rows_add_up(capsys) -> None:
 
 
 def test_unknown_family_is_refused() -> None:
-    bench = _load("detectability")
+    bench = load_benchmark("detectability")
     with pytest.raises(SystemExit):
         bench.main(["--family", "spiral"])

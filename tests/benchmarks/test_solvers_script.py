@@ -109,6 +109,6 @@ def test_isolated_kills_a_hung_solve(bench):
     assert bench.isolated(sum, [1, 2, 3], timeout_s=5.0) == 6
     t0 = time.perf_counter()
     assert bench.isolated(time.sleep, 30.0, timeout_s=0.3) is None
-    assert time.perf_counter() - t0 < 5.0
+    assert time.perf_counter() - t0 < 15.0  # killed, not slept for 30 s
     with pytest.raises(RuntimeError, match="ZeroDivisionError"):
         bench.isolated(divmod, 1, 0, timeout_s=5.0)

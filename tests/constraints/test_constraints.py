@@ -8,16 +8,15 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from constraints import (
+from rodforce.constraints import (
     ConstraintSet,
-    ForceBounds,
     ForceCount,
     FrictionCone,
     MinSpacing,
     SearchRange,
     SlidingDirection,
 )
-from solver.problem import Contacts, Friction, Problem
+from rodforce.solver.problem import Contacts, Friction, Problem
 
 
 def test_spacing_support_and_violation():
@@ -87,23 +86,6 @@ def test_count_cvxpy():
     assert prob.value == pytest.approx(2.0, abs=1e-6)
 
 
-def test_force_bounds_forms():
-    b = ForceBounds(100.0)
-    f = np.array([[60.0, 80.0], [0.0, 120.0]])
-    assert b.violation(f) == pytest.approx(20.0)
-    assert b.violation(f[:1]) == 0.0
-    G, h = b.linear_rows(2, 2)
-    assert np.any(G @ f.ravel() > h)
-    assert np.all(G @ np.array([60.0, 80.0, -10.0, 5.0]) <= h)
-    F = cp.Variable((2, 2))
-    prob = cp.Problem(cp.Maximize(cp.sum(F)), b.cvxpy(F))
-    prob.solve(solver="CLARABEL")
-    np.testing.assert_allclose(np.linalg.norm(F.value, axis=1), 100.0, rtol=1e-6)
-    assert ForceBounds(None).violation(f) == 0.0 and ForceBounds().big_m(7.0) == 7.0
-    with pytest.raises(ValueError, match="^force_bounds.max_mN"):
-        ForceBounds(-1.0)
-
-
 def test_search_range_defaults_and_errors():
     r = SearchRange.for_instrument(None, 200.0)
     assert (r.lo_mm, r.hi_mm) == (0.0, 190.0)
@@ -165,7 +147,7 @@ def test_constraint_set_from_problem():
     viol = cs.violations(
         np.array([20.0, 25.0]), np.array([[10.0, 1.0], [0.0, 5.0]]), np.tile([1.0, 0.0], (2, 1))
     )
-    assert set(viol) == {"friction", "sliding", "spacing", "count", "force_bounds",
+    assert set(viol) == {"friction", "sliding", "spacing", "count",
                          "search_range"}
     assert viol["spacing"] == pytest.approx(5.0)
     assert viol["friction"] == pytest.approx(10.0 - 0.2 * 1.0)

@@ -1,4 +1,4 @@
-"""API fuzzing with schemathesis against the app's own OpenAPI (issue 7, item 1).
+"""API fuzzing with schemathesis against the app's own OpenAPI.
 
 Every operation of ``/openapi.json`` gets schema-valid and schema-violating requests
 (examples, coverage and fuzzing phases; a fixed seed and a bounded number of examples,
@@ -41,10 +41,12 @@ from hypothesis import HealthCheck, settings
 from pydantic import ValidationError
 from schemathesis.config import SchemathesisConfig
 
-from app.main import create_app
-from app.schemas import BatchRequest
-from app.settings import Settings
-from tests.app.conftest import EXAMPLES, wait_ready
+from rodforce.app.main import create_app
+from rodforce.app.schemas import BatchRequest
+from rodforce.app.settings import Settings
+from tests.helpers import EXAMPLES, wait_ready
+
+pytestmark = pytest.mark.slow  # long: live servers, fuzzing, SCIP
 
 KEY = "fuzzing-key"
 HANG_S = 15.0

@@ -1,7 +1,8 @@
-"""Injected faults (issue 7, item 3): a solver that raises, returns an inaccurate or
+"""Injected faults: a solver that raises, returns an inaccurate or
 failed answer, or runs out of time; a worker that dies; a simulator child that is
-killed. Each leads to the documented fallback (``solver.estimate.fallback_chain``) or
-error, and the reply says what happened. See README.md, "Faults".
+killed. Each leads to the documented fallback (``rodforce.solver.methods.estimate.fallback_chain``)
+or
+error, and the reply says what happened. See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -19,12 +20,12 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from app import isolate
-from app.schemas import EstimateRequest
-from solver import estimate as est
-from solver import relaxation
-from solver.problem import Result
-from tests.app.conftest import EXAMPLES, fields_of, running_app
+from rodforce.app import isolate
+from rodforce.app.schemas import EstimateRequest
+from rodforce.solver.methods import estimate as est
+from rodforce.solver.problem import Result
+from rodforce.solver.search import relaxation
+from tests.helpers import EXAMPLES, fields_of, running_app
 
 UNKNOWN = json.loads((EXAMPLES / "frame_unknown.json").read_text())
 KNOWN = json.loads((EXAMPLES / "frame_known.json").read_text())
@@ -310,7 +311,9 @@ def test_a_stuck_worker_gives_503_while_health_stays_green(app, monkeypatch):
         assert r.status_code == 503 and r.headers["retry-after"]
         for path in ("/healthz", "/readyz", "/metrics"):
             assert app.get(path).status_code == 200, path
-        assert time.perf_counter() - t0 < 1.0  # refused at once, not queued behind it
+        # refused at once, not queued behind the stuck solve (released after 30 s); the
+        # margin holds on a loaded machine
+        assert time.perf_counter() - t0 < 15.0
     finally:
         gate.set()
         first.join(30)

@@ -1,4 +1,4 @@
-"""Property tests of the parsers and the model through the service (issue 7, item 2).
+"""Property tests of the parsers and the model through the service.
 
 Whatever the workstation sends - arbitrary point clouds, degenerate shapes (straight,
 zig-zag, self-intersecting, duplicated points, huge offsets, tiny or huge scales),
@@ -23,8 +23,10 @@ from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from app.schemas import EstimateRequest, EstimateResponse
-from tests.app.conftest import EXAMPLES, running_app
+from rodforce.app.schemas import EstimateRequest, EstimateResponse
+from tests.helpers import EXAMPLES, running_app
+
+pytestmark = pytest.mark.slow  # long: live servers, fuzzing, SCIP
 
 SETTINGS = settings(max_examples=200, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,

@@ -1,4 +1,4 @@
-"""Every limit of the table in README.md is enforced (issue 7, item 5).
+"""Every limit of the table in docs/reliability.md is enforced.
 
 The table is read from the document: each row must have a check here and each check
 a row, with the same default and setting, so the documentation cannot drift from the
@@ -17,11 +17,11 @@ import threading
 import numpy as np
 import pytest
 
-from app import schemas
-from app.settings import Settings
-from tests.app.conftest import EXAMPLES, REPO, fields_of, running_app
+from rodforce.app import schemas
+from rodforce.app.settings import Settings
+from tests.helpers import EXAMPLES, REPO, fields_of, running_app
 
-DOC = REPO / "README.md"
+DOC = REPO / "docs" / "reliability.md"
 KNOWN = json.loads((EXAMPLES / "frame_known.json").read_text())
 UNKNOWN = json.loads((EXAMPLES / "frame_unknown.json").read_text())
 SMALL = {"max_nodes": 300, "max_grid_candidates": 100, "max_batch_frames": 2, "max_loads": 2,
@@ -29,7 +29,7 @@ SMALL = {"max_nodes": 300, "max_grid_candidates": 100, "max_batch_frames": 2, "m
 
 
 def limits_table() -> dict[str, tuple[str, str]]:
-    """{limit: (default, setting)} from the limits table of README.md."""
+    """{limit: (default, setting)} from the limits table of docs/reliability.md."""
     text = DOC.read_text()
     block = text.split("<!-- limits-table: begin -->")[1].split("<!-- limits-table: end -->")[0]
     rows = [ln for ln in block.strip().splitlines()[2:] if ln.startswith("|")]

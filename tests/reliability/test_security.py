@@ -1,4 +1,4 @@
-"""Security properties of the running service (issue 7, item 6; README.md).
+"""Security properties of the running service.
 
 - It runs as an unprivileged user with nothing writable: no home, no temporary
   directory, a read-only working directory (as in the image, run read-only).
@@ -24,9 +24,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.server import exposure_warning
-from solver import estimate as est
-from tests.app.conftest import EXAMPLES, REPO, running_app
+from rodforce.app.server import exposure_warning
+from rodforce.solver.methods import estimate as est
+from tests.helpers import EXAMPLES, REPO, running_app
+
+pytestmark = pytest.mark.slow  # long: live servers, fuzzing, SCIP
 
 KNOWN = json.loads((EXAMPLES / "frame_known.json").read_text())
 UNKNOWN = json.loads((EXAMPLES / "frame_unknown.json").read_text())
@@ -48,32 +50,33 @@ def _as_user(*argv: str) -> list[str]:
     return ["setpriv", f"--reuid={UID}", f"--regid={UID}", "--clear-groups", *argv]
 
 
-def _interpreter() -> tuple[str, str] | None:
-    """A Python the unprivileged user can run, and the PYTHONPATH it needs: this one,
-    or (when this one sits under a private home, as a pyenv venv may) the system's
-    Python of the same version with this environment's site-packages. None when the
-    user cannot read the checkout itself (a clone under a private directory, such as
+def _interpreter() -> tuple[str, str | None] | None:
+    """A Python the unprivileged user can run, and the site directory it must add: this
+    one (nothing to add), or (when this one sits under a private home, as a pyenv venv
+    may) the system's Python of the same version with this environment's site-packages,
+    added as a site directory so that the editable install's path hooks run. None when
+    the user cannot read the checkout itself (a clone under a private directory, such as
     one made by ``mktemp -d``)."""
     if subprocess.run(_as_user("test", "-r", str(REPO / "app" / "cli.py"))).returncode != 0:
         return None
     if subprocess.run(_as_user("test", "-x", sys.executable)).returncode == 0:
-        return sys.executable, str(REPO)
+        return sys.executable, None
     system = Path(f"/usr/bin/python{sys.version_info.major}.{sys.version_info.minor}")
     site = next((p for p in sys.path if p.endswith("site-packages")), None)
     if system.exists() and site:
-        return str(system), f"{REPO}{os.pathsep}{site}"
+        return str(system), site
     return None
 
 
 @pytest.mark.skipif(os.geteuid() != 0 or shutil.which("setpriv") is None,
                     reason="needs root and setpriv to drop to an unprivileged user")
 def test_serves_as_an_unprivileged_user_with_nothing_writable(tmp_path):
-    from tests.app.test_live_server import free_port
+    from tests.helpers import free_port
 
     found = _interpreter()
     if found is None:
         pytest.skip("no Python and checkout that the unprivileged user can run and read")
-    python, pythonpath = found
+    python, site = found
 
     cwd = tmp_path / "ro"
     cwd.mkdir()
@@ -81,9 +84,12 @@ def test_serves_as_an_unprivileged_user_with_nothing_writable(tmp_path):
     os.chmod(cwd, 0o555)  # owned by root: read-only for the service's user
     port = free_port()
     env = {"PATH": "/usr/bin:/bin", "HOME": "/nonexistent", "TMPDIR": "/nonexistent",
-           "PYTHONPATH": pythonpath, "PYTHONDONTWRITEBYTECODE": "1",
+           "PYTHONDONTWRITEBYTECODE": "1",
            "OPENBLAS_NUM_THREADS": "1", "RODFORCE_API_KEY": "k", "RODFORCE_WORKERS": "1"}
-    argv = _as_user(python, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port))
+    start = ("import site, sys; site.addsitedir(sys.argv.pop(1)); "
+             "from rodforce.app.cli import main; sys.exit(main(sys.argv[1:]))")
+    head = [python, "-m", "rodforce.app.cli"] if site is None else [python, "-c", start, site]
+    argv = _as_user(*head, "serve", "--host", "127.0.0.1", "--port", str(port))
     before = set(Path("/tmp").iterdir())
     log = tmp_path / "stderr"
     with open(log, "wb") as err:
@@ -122,7 +128,7 @@ def test_serves_as_an_unprivileged_user_with_nothing_writable(tmp_path):
 def test_no_frame_content_reaches_the_logs(monkeypatch):
     """Solved, refused, fallen back and crashed frames: the log has no coordinate."""
     records: list[str] = []
-    formatter = __import__("app.jsonlog", fromlist=["JsonFormatter"]).JsonFormatter()
+    formatter = __import__("rodforce.app.jsonlog", fromlist=["JsonFormatter"]).JsonFormatter()
     handler = logging.Handler()
     handler.emit = lambda rec: records.append(formatter.format(rec))
     with running_app(workers=1) as c:
@@ -161,7 +167,7 @@ def test_no_frame_content_reaches_the_logs(monkeypatch):
 def test_numerical_warnings_are_json_log_lines():
     code = (
         "import logging, logging.config, warnings\n"
-        "from app.jsonlog import logging_config\n"
+        "from rodforce.app.jsonlog import logging_config\n"
         "logging.config.dictConfig(logging_config('info'))\n"
         "logging.captureWarnings(True)\n"
         "import numpy as np\n"

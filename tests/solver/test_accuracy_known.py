@@ -1,6 +1,6 @@
 """Accuracy of the ``known`` method against the independent nonlinear simulator.
 
-Ranges of the seed paper (DESIGN §4): 200 mm, 532 nodes, EI 600 N·mm² and a soft tip,
+Ranges of the seed paper: 200 mm, 532 nodes, EI 600 N·mm² and a soft tip,
 1–3 forces of 8–577 mN normal at 0–139 mm from the tip, μ ≤ 0.3, bends up to 60°.
 """
 
@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from solver.evaluation import run_case
-from solver.scoring import Summary
+from rodforce.solver.evaluation.runs import run_case
+from rodforce.solver.evaluation.scoring import Summary
 
 FAMILIES = ["planar", "3d", "soft_tip", "three_forces"]
 N_FRAMES = 12
@@ -52,6 +52,7 @@ def test_preshaped_noise_free(cases) -> None:
     assert summ.mean_relative_pct() <= 1.0
 
 
+@pytest.mark.slow
 def test_confidence_interval_coverage(cases) -> None:
     """Over >= 200 noisy frames the 95 % interval covers the true magnitude 85–99 % of the time."""
     rng = np.random.default_rng(5)

@@ -1,4 +1,4 @@
-"""Grids fitted to the time limit and memory (solver.budget)."""
+"""Grids fitted to the time limit and memory (rodforce.solver.search.budget)."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import dataclasses
 
 import numpy as np
 
-from constraints.bounds import SearchRange
-from solver.budget import MAX_SPACING_MM, grid_within_budget, uncuttable_ms
-from solver.estimate import estimate
-from solver.evaluation import problem_from_case
+from rodforce.constraints.bounds import SearchRange
+from rodforce.solver.evaluation.runs import problem_from_case
+from rodforce.solver.methods.estimate import estimate
+from rodforce.solver.search.budget import MAX_SPACING_MM, grid_within_budget, uncuttable_ms
 
 RANGE = SearchRange(0.0, 190.0)
 

@@ -1,4 +1,4 @@
-"""Method ``convex`` against the independent nonlinear simulator (issue 3 criteria).
+"""Method ``convex`` against the independent nonlinear simulator (the accuracy targets).
 
 Frames: 200 mm wire, 532 nodes, EI 600 N·mm² (soft tip EI/5 over 30 mm in
 ``soft_tip``), 1–3 forces of 8–577 mN normal at 0–139 mm, μ ≤ 0.3, bends ≤ 60°,
@@ -14,52 +14,35 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from solver.estimate import estimate
-from solver.evaluation import problem_from_case, run_case
-from solver.relaxation import _structure
-from solver.scoring import Summary
+from rodforce.solver.evaluation.runs import problem_from_case, run_case
+from rodforce.solver.methods.estimate import estimate
+from rodforce.solver.search.relaxation import _structure
+from tests.helpers import ONE_TWO, accuracy_summary, report
 
 SEED = 303
 FRAMES = 20  # per family: the position mean over 40 frames hung on one ambiguous frame
-ONE_TWO = ("planar", "soft_tip", "3d", "preshaped")
 
 
-def _summary(cases, families, method="convex", frames=FRAMES, seed=SEED, **kw) -> Summary:
-    """Pooled scores; each family gets its own seed (the same seed would give every
-    family the same force draws and count each hard case several times)."""
-    summ = Summary()
-    for i, fam in enumerate(families):
-        rng = np.random.default_rng(seed + 10 * i + 1)
-        for case in cases(seed + 10 * i, frames, fam):
-            _, score = run_case(case, case.noisy_points(0.1, rng), method=method, **kw)
-            summ.add(score)
-    return summ
-
-
-def _report(name: str, summ: Summary) -> None:
-    print(f"{name}: count right {100 * summ.count_right_rate:.0f} %, position "
-          f"{summ.mean_position_error():.2f} mm, rel >= 50 mN {summ.mean_relative_pct(50):.1f} %"
-          f", |F| error {summ.mean_magnitude_error():.1f} mN over {len(summ.frames)} frames")
-
-
+@pytest.mark.slow
 def test_accuracy_one_and_two_force_families(cases):
-    """Issue 3 criteria on 80 frames with one or two forces."""
-    summ = _summary(cases, ONE_TWO)
-    _report("convex 1-2 forces", summ)
+    """The accuracy targets on 80 frames with one or two forces."""
+    summ = accuracy_summary(cases, ONE_TWO)
+    report("convex 1-2 forces", summ)
     assert summ.count_right_rate >= 0.85
     assert summ.mean_position_error() <= 3.0
     assert summ.mean_relative_pct(min_mN=50.0) <= 10.0
     assert summ.mean_magnitude_error() <= 20.0
 
 
+@pytest.mark.slow
 def test_three_forces_at_least_as_good_as_paper(cases):
     """Three forces: a middle or small force is often not identifiable at 0.1 mm noise
     (a two-force support fits within the noise), so the absolute criteria do not hold
     for any method; ``convex`` must match the paper's baseline on the same frames."""
-    conv = _summary(cases, ("three_forces",), frames=8)
-    pap = _summary(cases, ("three_forces",), method="paper", frames=8)
-    _report("convex three forces", conv)
-    _report("paper  three forces", pap)
+    conv = accuracy_summary(cases, ("three_forces",), frames=8)
+    pap = accuracy_summary(cases, ("three_forces",), method="paper", frames=8)
+    report("convex three forces", conv)
+    report("paper  three forces", pap)
     assert conv.count_right_rate >= pap.count_right_rate - 1.0 / 8
     assert conv.mean_magnitude_error() <= pap.mean_magnitude_error() + 5.0
     assert conv.mean_position_error() <= pap.mean_position_error() + 1.0
@@ -118,7 +101,7 @@ def test_other_solvers_agree(cases, solver):
 
 
 def test_unloaded_wire_with_zero_allowed_gives_no_force(cases):
-    from solver.problem import Contacts, Friction, Problem
+    from rodforce.solver.problem import Contacts, Friction, Problem
 
     s = np.linspace(0.0, 200.0, 532)
     rng = np.random.default_rng(9)
@@ -159,7 +142,8 @@ def test_bad_solver_names_the_field(cases, solver):
         estimate(replace(prob, solver=solver))
 
 
-# -- the K-force support search (solver.convex_search) -----------------------------------
+# -- the K-force support search (rodforce.solver.search.relaxed_supports)
+# -----------------------------------
 # Noise-free three-force frames on which the support search used to end 5–41 mm from a
 # true contact (normal-force scoring walked away from the truth, a merged relaxation run
 # needed two forces to move together, or the grid optimum lay mm away from the
@@ -179,9 +163,9 @@ def test_noise_free_three_forces_are_placed_within_half_a_millimetre(cases, seed
 
 
 def _grid(cases, family):
-    from constraints import ConstraintSet
-    from solver.estimate import build_model
-    from solver.grid_design import build_grid_system
+    from rodforce.constraints import ConstraintSet
+    from rodforce.solver.methods.estimate import build_model
+    from rodforce.solver.model.design import build_grid_system
 
     case = cases(SEED, 1, family)[0]
     prob = problem_from_case(case, case.noisy_points(0.05, np.random.default_rng(1)),
@@ -193,7 +177,7 @@ def _grid(cases, family):
 
 @pytest.mark.parametrize("family", ["planar", "3d"])
 def test_pair_profile_matches_direct_fits(cases, family):
-    from solver.convex_search import PairSearch
+    from rodforce.solver.search.relaxed_supports import PairSearch
 
     gs, _ = _grid(cases, family)
     search = PairSearch(gs, 10.0)
@@ -217,8 +201,8 @@ def test_pair_profile_matches_direct_fits(cases, family):
 def test_batched_3d_friction_fits_match_the_inner_cone_solver(cases):
     """The 3D batch (inner wedges, re-aimed) against one constrained_forces QP per
     support: feasible, and the same residual."""
-    from solver.friction_batch import constrained_fits
-    from solver.support_fit import constrained_forces
+    from rodforce.solver.fit.batch_friction import constrained_fits
+    from rodforce.solver.fit.support_fit import constrained_forces
 
     gs, cs = _grid(cases, "3d")
     M, d = gs.M, gs.dim
@@ -241,8 +225,8 @@ def test_batched_3d_friction_fits_match_the_inner_cone_solver(cases):
 # -- speed-ups that must not change the answer -------------------------------------------
 def _eigen_reduction(gs):
     """The reference reduction: a full eigen-decomposition of the scaled local Gram."""
-    from solver.low_rank import EIG_REL_TOL
-    from solver.support_qp import local_frames
+    from rodforce.solver.fit.batch_qp import local_frames
+    from rodforce.solver.model.low_rank import EIG_REL_TOL
 
     M, d = gs.M, gs.dim
     L = local_frames(gs.tangents) / gs.scale[:, None, None]
@@ -257,7 +241,7 @@ def _eigen_reduction(gs):
 def test_low_rank_reduction_reproduces_the_eigen_reduction(cases, family):
     """Same rank (so the same discrepancy ρ²), the same quadratic fit term, and the same
     relaxation optimum as the eigen-decomposition the pivoted Cholesky route replaces."""
-    from solver.relaxation import _sign, _solve_direct, discrepancy, reduce_grid
+    from rodforce.solver.search.relaxation import _sign, _solve_direct, discrepancy, reduce_grid
 
     gs, cs = _grid(cases, family)
     R0, c0 = _eigen_reduction(gs)
@@ -280,7 +264,7 @@ def test_low_rank_reduction_reproduces_the_eigen_reduction(cases, family):
 def test_friction_coefficient_is_a_value_of_the_cached_pattern(cases):
     """A frame with another μ reuses the cached structure and solves exactly as a
     freshly built pattern does."""
-    from solver.relaxation import _pattern, _structure
+    from rodforce.solver.search.relaxation import _pattern, _structure
 
     pat = _pattern(141, 2, 32, 0.123, None)
     assert len(pat.mu_slots) == 2 * 141 and np.all(pat.vals[pat.mu_slots] == -0.123)
@@ -296,11 +280,12 @@ def test_friction_coefficient_is_a_value_of_the_cached_pattern(cases):
     assert [tuple(f.force_mN) for f in cached.forces] == [tuple(f.force_mN) for f in fresh.forces]
 
 
+@pytest.mark.slow
 def test_skipping_hopeless_sizes_keeps_the_count(cases, monkeypatch):
     """Sizes that trail the best start by more than POLISH_BAND penalties are not
     polished; polishing every size must pick the same count (and support) on frames of
     every family with one to three forces, noise-free and noisy."""
-    import solver.convex as convex
+    import rodforce.solver.methods.convex as convex
 
     frames = []
     for i, fam in enumerate(("planar", "3d", "soft_tip", "three_forces")):

@@ -1,4 +1,5 @@
-"""The count rule's threshold (solver.count_rule): path length, validity, sharpness."""
+"""The count rule's threshold (rodforce.solver.model.count_rule): path length, validity,
+sharpness."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import chi2
 
-from solver.count_rule import (
+from rodforce.solver.evaluation.runs import problem_from_case, run_case
+from rodforce.solver.methods.estimate import build_model
+from rodforce.solver.model.count_rule import (
     FALSE_ALARM,
     count_penalty,
     path_length,
@@ -16,9 +19,7 @@ from solver.count_rule import (
     select_count,
     smooth_noise_variance,
 )
-from solver.estimate import build_model
-from solver.evaluation import problem_from_case, run_case
-from solver.grid import GridSystem, grid_for_problem
+from rodforce.solver.model.grid import GridSystem, grid_for_problem
 
 
 def _gram_of_columns(cols: np.ndarray) -> np.ndarray:
@@ -169,6 +170,7 @@ def test_each_count_is_tested_with_its_own_residual_noise() -> None:
     assert select_count(rss, 1.0, 10**6, 141, 2, tau=10.0, smooth_s2={1: 0.5, 2: 0.5}) == 3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["global", "convex", "paper"])
 def test_smooth_error_adds_no_force(cases, method) -> None:
     """Frames with the benchmark's smooth 0.1 mm error (``corr0.1``): with the pointwise

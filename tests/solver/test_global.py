@@ -3,7 +3,7 @@ rule, time limits, and accuracy against the independent nonlinear simulator.
 
 Exactness is checked against brute force (every feasible support solved by
 ``support_fit.constrained_forces``, which shares no code with the search's bounds or
-its face solver). Accuracy uses simulated frames at 0.1 mm noise (DESIGN §4).
+its face solver). Accuracy uses simulated frames at 0.1 mm noise.
 """
 
 from __future__ import annotations
@@ -15,17 +15,22 @@ import time
 import numpy as np
 import pytest
 
-from constraints import ConstraintSet
-from solver.estimate import build_model, estimate
-from solver.evaluation import missed_force_drop, problem_from_case, run_case
-from solver.exact_supports import LocalGram, bound_system, dual_bounds, enumerate_unconstrained
-from solver.grid import GridSystem, candidate_grid
-from solver.grid_design import build_grid_system, grid_design
-from solver.problem import Anchor, Contacts, Friction, Problem
-from solver.scoring import Summary
-from solver.support_fit import constrained_forces
-from solver.support_qp import constrained_batch
-from solver.support_search import enumerate_bounds, search_size
+from rodforce.constraints import ConstraintSet
+from rodforce.solver.evaluation.runs import missed_force_drop, problem_from_case, run_case
+from rodforce.solver.evaluation.scoring import Summary
+from rodforce.solver.fit.batch_qp import constrained_batch
+from rodforce.solver.fit.support_fit import constrained_forces
+from rodforce.solver.methods.estimate import build_model, estimate
+from rodforce.solver.model.design import build_grid_system, grid_design
+from rodforce.solver.model.grid import GridSystem, candidate_grid
+from rodforce.solver.problem import Anchor, Contacts, Friction, Problem
+from rodforce.solver.search.bounds import (
+    LocalGram,
+    bound_system,
+    dual_bounds,
+    enumerate_unconstrained,
+)
+from rodforce.solver.search.branch_bound import enumerate_bounds, search_size
 
 SIGMA = 0.1
 
@@ -59,10 +64,11 @@ def _brute_force(gs: GridSystem, cs: ConstraintSet, K: int) -> tuple[np.ndarray,
     "family, K, spacing, sliding, anchor",
     [("planar", 1, 1.0, "unknown", "free"), ("planar", 2, 3.0, "unknown", "free"),
      ("planar", 2, 3.0, "inserting", "free"), ("planar", 2, 4.0, "none", "free"),
-     ("three_forces", 3, 7.0, "unknown", "free"),
+     pytest.param("three_forces", 3, 7.0, "unknown", "free", marks=pytest.mark.slow),
      # A known anchor makes the tangential parts observable and a common multiplier's
      # bounds loose (solver/multipliers.py); the optimum must still be found and proven.
-     ("planar", 2, 3.0, "unknown", "known"), ("three_forces", 3, 7.0, "unknown", "known")],
+     ("planar", 2, 3.0, "unknown", "known"),
+     pytest.param("three_forces", 3, 7.0, "unknown", "known", marks=pytest.mark.slow)],
 )
 def test_search_finds_the_brute_force_optimum(cases, family, K, spacing, sliding,
                                               anchor) -> None:
@@ -106,6 +112,7 @@ def test_per_force_multipliers_tighten_the_bound_and_keep_it_valid(cases) -> Non
     assert gap_per_force < 0.5 * gap_common, (gap_common, gap_per_force)
 
 
+@pytest.mark.slow
 def test_bounds_bracket_the_constrained_residual(cases) -> None:
     """Lagrangian bounds ≤ exact constrained value ≤ normal-forces-only value."""
     rng = np.random.default_rng(9)
@@ -179,15 +186,16 @@ def _accuracy(cases, family, count, seed, keep=None, results=None, points=None) 
 def _assert_below_the_noise(case, pts, res, score) -> None:
     """A frame that got fewer forces: even the true support (true positions,
     known-method fit) does not lower the residual of the chosen smaller support by the
-    count penalty (:func:`solver.evaluation.missed_force_drop`), i.e. no rule at this
+    count penalty (:func:`rodforce.solver.evaluation.runs.missed_force_drop`), i.e. no rule at this
     false-alarm rate could have seen the missing force (a search that misses a
     detectable support fails here)."""
     drop, penalty = missed_force_drop(case, pts, res, score)
     assert drop < penalty, (drop, penalty, res.certificate["polished_rss_mm2"])
 
 
+@pytest.mark.slow
 def test_accuracy_on_simulated_frames(cases) -> None:
-    """Issue 4 targets on 40 frames with 1–2 forces (plain and soft-tip wire), up to 3
+    """The accuracy targets on 40 frames with 1–2 forces (plain and soft-tip wire), up to 3
     forces allowed in the search.
 
     The relative error of forces ≥ 50 mN rests on a dozen forces and is dominated by the
@@ -229,12 +237,13 @@ def test_accuracy_on_simulated_frames(cases) -> None:
         pytest.xfail(f"count right {rate:.2f} < 0.90: merged same-way pairs (see docstring)")
 
 
+@pytest.mark.slow
 def test_three_forces_exact_without_noise_and_never_spurious_with_it(cases) -> None:
     """Three forces: recovered exactly from a noise-free shape unless the third one's
     signature is below the resolution floor of the count rule (SIGMA_FLOOR_MM); at
     0.1 mm a weak third force may be missed (below the noise threshold) but no frame
     gains a force."""
-    from solver.grid import SIGMA_FLOOR_MM
+    from rodforce.solver.model.grid import SIGMA_FLOOR_MM
 
     for case in cases(4343, 4, "three_forces"):
         res, score = run_case(case, case.sim.points_mm, method="global")
@@ -250,6 +259,7 @@ def test_three_forces_exact_without_noise_and_never_spurious_with_it(cases) -> N
     assert all(f.n_est <= f.n_true for f in noisy.frames)
 
 
+@pytest.mark.slow
 def test_every_missed_force_is_below_the_noise(cases) -> None:
     """Three forces at 0.1 mm: a frame may get fewer forces only when the missing ones
     are below the noise (:func:`_assert_below_the_noise`)."""

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from constraints import SearchRange
-from solver.estimate import build_model
-from solver.evaluation import problem_from_case
-from solver.grid import (
+from rodforce.constraints import SearchRange
+from rodforce.solver.evaluation.runs import problem_from_case
+from rodforce.solver.methods.estimate import build_model
+from rodforce.solver.model.grid import (
     MAX_CANDIDATES,
     GridSystem,
     NormalSearch,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from solver.low_rank import EIG_REL_TOL, low_rank_factor, whitened
+from rodforce.solver.model.low_rank import EIG_REL_TOL, low_rank_factor, whitened
 
 
 def test_low_rank_factor_keeps_the_eigenvalues_above_the_threshold():

@@ -3,7 +3,7 @@
 Two independent routes to the same optimum on small grids: binaries with big-M rows
 solved by a general branch and cut, versus enumeration with least-squares bounds and
 exact face solves. Grids are small (SCIP takes seconds where the search takes
-milliseconds, DESIGN §5).
+milliseconds).
 """
 
 from __future__ import annotations
@@ -13,16 +13,18 @@ import dataclasses
 import numpy as np
 import pytest
 
-from constraints import ConstraintSet
-from solver.estimate import build_model, estimate
-from solver.evaluation import problem_from_case
-from solver.exact_supports import LocalGram
-from solver.grid import candidate_grid
-from solver.grid_design import build_grid_system
-from solver.miqp import SCIP_PARAMS, big_m, solve_miqp
-from solver.problem import Contacts, Friction
-from solver.support_qp import local_frames
-from solver.support_search import enumerate_bounds, search_size
+from rodforce.constraints import ConstraintSet
+from rodforce.solver.evaluation.runs import problem_from_case
+from rodforce.solver.fit.batch_qp import local_frames
+from rodforce.solver.methods.estimate import build_model, estimate
+from rodforce.solver.model.design import build_grid_system
+from rodforce.solver.model.grid import candidate_grid
+from rodforce.solver.problem import Contacts, Friction
+from rodforce.solver.search.bounds import LocalGram
+from rodforce.solver.search.branch_bound import enumerate_bounds, search_size
+from rodforce.solver.search.miqp import SCIP_PARAMS, big_m, solve_miqp
+
+pytestmark = pytest.mark.slow  # long: live servers, fuzzing, SCIP
 
 
 def _setup(case, seed, spacing_mm, sliding="unknown", k_max=2):

@@ -7,19 +7,20 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from constraints import ConstraintSet
-from solver.estimate import build_model, estimate
-from solver.evaluation import problem_from_case
-from solver.gauss_newton import gauss_newton, initial_forces
-from tests.solver.test_convex import ONE_TWO, _report, _summary
+from rodforce.constraints import ConstraintSet
+from rodforce.solver.evaluation.runs import problem_from_case
+from rodforce.solver.fit.gauss_newton import gauss_newton, initial_forces
+from rodforce.solver.methods.estimate import build_model, estimate
+from tests.helpers import ONE_TWO, accuracy_summary, report
 
 SEED = 505
 
 
+@pytest.mark.slow
 def test_paper_accuracy_one_and_two_forces(cases):
     """The issue's criteria on the same 80 frames as ``convex``."""
-    summ = _summary(cases, ONE_TWO, method="paper")
-    _report("paper 1-2 forces", summ)
+    summ = accuracy_summary(cases, ONE_TWO, method="paper")
+    report("paper 1-2 forces", summ)
     assert summ.count_right_rate >= 0.85
     assert summ.mean_position_error() <= 3.0
     assert summ.mean_relative_pct(min_mN=50.0) <= 10.0

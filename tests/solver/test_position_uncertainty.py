@@ -12,9 +12,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from solver.evaluation import run_case
-from solver.position_uncertainty import profiled_intervals
-from solver.uncertainty import CHI2_1_95
+from rodforce.solver.evaluation.runs import run_case
+from rodforce.solver.uncertainty.intervals import CHI2_1_95
+from rodforce.solver.uncertainty.positions import profiled_intervals
 
 
 def _random_problem(rng, K: int, d: int):
@@ -120,8 +120,8 @@ def test_intervals_follow_the_shape_not_the_frame(cases) -> None:
     """A rigid motion of the input (free anchor) leaves every estimated position and its
     interval where it was: to rounding, and to the re-linearization's stopping tolerance
     (1e-4 mN), which moves the ends by ~1e-5 mm."""
-    from solver.estimate import estimate
-    from solver.evaluation import problem_from_case
+    from rodforce.solver.evaluation.runs import problem_from_case
+    from rodforce.solver.methods.estimate import estimate
 
     case = cases(77, 12, "planar", 2)[8]
     pts = case.noisy_points(0.1, np.random.default_rng(79))
@@ -142,9 +142,9 @@ def test_a_force_on_its_sliding_bound_keeps_proper_intervals(cases) -> None:
     ellipsoid (P ~ 1e11) and rounding put every candidate end 1e-3 outside the active
     rows: both intervals collapsed to the estimate. CVXPY + Clarabel on those inputs:
     magnitude [0, 68.9] mN, shift [−10.7, 10.8] mm."""
-    from solver.estimate import estimate
-    from solver.evaluation import problem_from_case
-    from solver.problem import Friction
+    from rodforce.solver.evaluation.runs import problem_from_case
+    from rodforce.solver.methods.estimate import estimate
+    from rodforce.solver.problem import Friction
 
     case = cases(77, 12, "planar", 2)[8]
     pts = case.noisy_points(0.1, np.random.default_rng(1))
@@ -161,7 +161,7 @@ def test_a_force_on_its_sliding_bound_keeps_proper_intervals(cases) -> None:
 def test_a_failed_closed_form_falls_back_to_a_conic_solver(monkeypatch) -> None:
     """Never the point estimate as an interval: if the closed form returns nothing,
     :func:`checked_interval` solves the same set with CVXPY + Clarabel."""
-    import solver.uncertainty as unc
+    import rodforce.solver.uncertainty.intervals as unc
 
     rng = np.random.default_rng(21)
     checked = 0

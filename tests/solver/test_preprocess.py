@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.signal import savgol_filter
 
-from solver.preprocess import savgol_interp
+from rodforce.solver.model.preprocess import savgol_interp
 
 
 @pytest.mark.parametrize(("n", "win", "order", "d"),

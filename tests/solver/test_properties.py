@@ -10,9 +10,9 @@ import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from app.schemas import EstimateRequest
-from solver.estimate import build_model, estimate
-from solver.problem import Contacts, Friction, Problem
+from rodforce.app.schemas import EstimateRequest
+from rodforce.solver.methods.estimate import build_model, estimate
+from rodforce.solver.problem import Contacts, Friction, Problem
 
 L = 200.0
 N = 300
@@ -88,7 +88,7 @@ def test_rigid_motion_rotates_forces(points, angle, shift) -> None:
 @SETTINGS
 @given(shapes, st.floats(0, 2 * np.pi), st.floats(0, np.pi))
 # Normals aimed by the unconstrained fit clamped both forces to zero here (fixed by
-# starting from the normal-plane fit, solver.support_fit._normal_plane_fit).
+# starting from the normal-plane fit, rodforce.solver.fit.support_fit._normal_plane_fit).
 @example(bent_shape(0.1, -0.4, 1e-5), 0.0, 1.0)
 @example(bent_shape(0.01, -0.15, 1e-3), np.pi, 1.0)
 def test_rigid_rotation_in_3d(points, yaw, pitch) -> None:

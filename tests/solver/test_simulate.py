@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad, solve_ivp
 
-from solver.simulate import PointLoad, Rod, simulate, simulate_from_dict
+from rodforce.solver.simulate.rod import PointLoad, Rod, simulate, simulate_from_dict
 from tests.reference_solutions import (
     BUCKLED_CANTILEVER,
     CANTILEVER_TIP_LOAD,
@@ -446,6 +446,7 @@ def test_3d_rest_curvature_rides_on_the_bishop_frame():
     mu=st.floats(-0.3, 0.3, allow_subnormal=False),
     dim=st.sampled_from([2, 3]),
 )
+@pytest.mark.slow
 def test_random_contact_loads_converge_to_an_equilibrium(s, fn, mu, dim):
     loads = []
     for k, sk in enumerate(s):

@@ -8,9 +8,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from constraints.friction import FrictionCone, SlidingDirection
-from solver.support_fit import _solve_pattern, constrained_forces, normal_directions_2d
-from solver.uncertainty import interval
+from rodforce.constraints.friction import FrictionCone, SlidingDirection
+from rodforce.solver.fit.support_fit import _solve_pattern, constrained_forces, normal_directions_2d
+from rodforce.solver.uncertainty.intervals import interval
 
 
 def _random_problem(seed: int, K: int):
@@ -76,9 +76,10 @@ def test_interval_of_linear_function_over_cut_ellipse() -> None:
 
 
 def test_empty_support_gives_no_force_and_the_full_residual(cases) -> None:
-    from solver.estimate import build_model, friction_objects
-    from solver.evaluation import problem_from_case
-    from solver.support_fit import fit_support
+    from rodforce.solver.evaluation.runs import problem_from_case
+    from rodforce.solver.fit.support_fit import fit_support
+    from rodforce.solver.methods.common import friction_objects
+    from rodforce.solver.methods.estimate import build_model
 
     case = cases(101, 1, "planar")[0]
     problem = problem_from_case(case, case.sim.points_mm)

@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline
 
-from solver.simulate import simulate_from_dict
-from solver.synthetic import FAMILIES, bend_angle_deg, make_case, make_cases, self_contact
+from rodforce.solver.evaluation.synthetic import (
+    FAMILIES,
+    bend_angle_deg,
+    make_case,
+    make_cases,
+    self_contact,
+)
+from rodforce.solver.simulate.rod import simulate_from_dict
 
 N_PER_FAMILY = 6
 

@@ -1,0 +1,55 @@
+"""rodforce: contact forces on a guidewire, catheter or continuum robot from its shape.
+
+The library API (the HTTP service and the ``rodforce`` command line use the same
+solver)::
+
+    import rodforce
+    result = rodforce.estimate(points_mm, 600.0, known_positions_mm=[47.6, 90.2],
+                               friction={"coefficient": 0.3, "sliding": "inserting"})
+    for f in result.forces:
+        print(f.s_mm, f.magnitude_mN, f.ci95_range_mN)
+
+Units: mm, mN, N·mm²; arclength ``s`` from the distal tip. Names are loaded on first
+use, so ``import rodforce`` is cheap.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING, Any
+
+try:
+    __version__ = version("rodforce")
+except PackageNotFoundError:  # run from a source tree that is not installed
+    __version__ = "0+unknown"
+
+__all__ = ["Force", "InputError", "LimitExceeded", "PointLoad", "Problem", "Result", "Rod",
+           "Simulation", "__version__", "estimate", "make_problem", "simulate"]
+
+_WHERE = {
+    "estimate": "rodforce.api", "make_problem": "rodforce.api",
+    "Problem": "rodforce.solver.problem", "Result": "rodforce.solver.problem",
+    "Force": "rodforce.solver.problem",
+    "InputError": "rodforce.errors", "LimitExceeded": "rodforce.errors",
+    "simulate": "rodforce.solver.simulate", "Rod": "rodforce.solver.simulate",
+    "PointLoad": "rodforce.solver.simulate", "Simulation": "rodforce.solver.simulate",
+}
+
+if TYPE_CHECKING:
+    from rodforce.api import estimate, make_problem
+    from rodforce.errors import InputError, LimitExceeded
+    from rodforce.solver.problem import Force, Problem, Result
+    from rodforce.solver.simulate import PointLoad, Rod, Simulation, simulate
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        value = getattr(import_module(_WHERE[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'rodforce' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -1,0 +1,368 @@
+"""Constrained least squares on a fixed support, re-linearized to a fixed point.
+
+Given contact arclengths ``s̃`` (the support), this finds the forces that best fit
+the measured points under the friction cone and the sliding rule, rebuilding ``A``
+on the model-reconstructed shape until the forces stop changing (``A``
+built from the noisy measured shape is itself noisy). Every method ends here: the
+``known`` method directly, the search methods to polish their support.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from rodforce.constraints.friction import FrictionCone, SlidingDirection, tangential_normal
+from rodforce.solver.fit.small_qp import solve_small_qp
+from rodforce.solver.model.rod import Linearization, RodModel
+from rodforce.solver.uncertainty.intervals import magnitude_intervals, position_augmented
+from rodforce.solver.uncertainty.positions import profiled_intervals
+
+Z95 = 1.959963984540054
+
+
+@dataclass
+class SupportFit:
+    """Result of a fixed-support fit.
+
+    Attributes
+    ----------
+    s_mm : ndarray, shape (K,)
+    forces_mN : ndarray, shape (K, d)
+    tangents : ndarray, shape (K, d)
+        Unit tangents at the contacts on the final linearization.
+    positions_mm : ndarray, shape (K, d)
+    ci95_range_mN : ndarray, shape (K, 2)
+        95 % interval [lo, hi] of each magnitude (mN), see
+        ``rodforce.solver.uncertainty.intervals``.
+    sigma_mm : float
+        Estimated noise per coordinate (mm).
+    rss : float
+        Residual sum of squares (mm²).
+    """
+
+    s_mm: np.ndarray
+    forces_mN: np.ndarray
+    tangents: np.ndarray
+    positions_mm: np.ndarray
+    ci95_range_mN: np.ndarray
+    sigma_mm: float
+    rss: float
+    residuals_mm: np.ndarray
+    fitted_mm: np.ndarray
+    iterations: int
+    status: str
+    backend: str
+    lin: Linearization
+    violations: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    # What the intervals were computed from: (Ar, yr, rows, sigma2), for
+    # :meth:`with_estimated_positions`.
+    interval_inputs: tuple | None = field(default=None, repr=False)
+    # 95 % interval [lo, hi] (K, 2) mm of each position, when the positions were estimated.
+    s_ci95_range_mm: np.ndarray | None = None
+
+    def with_estimated_positions(
+        self, model: RodModel, search: tuple[float, float] | None = None
+    ) -> SupportFit:
+        """The same fit with intervals that also profile out each contact's position,
+        and an interval for each position (:mod:`rodforce.solver.uncertainty.positions`).
+
+        For the search methods, whose positions are estimates too (see
+        :func:`rodforce.solver.uncertainty.intervals.position_augmented`); ``known`` keeps the
+        intervals
+        at the given positions. ``search`` (mm) is the range the positions were sought
+        in (default: the whole instrument); the position intervals are clipped to it.
+        """
+        if self.interval_inputs is None or len(self.s_mm) == 0:
+            return self
+        Ar, yr, rows, sigma2 = self.interval_inputs
+        x = self.forces_mN.ravel()
+        J = model.project(model.position_jacobian_s(self.lin, self.s_mm, self.forces_mN))
+        H, g = position_augmented(Ar, yr, J)
+        where = search if search is not None else (0.0, float(model.s[-1]))
+        ranges, s_ranges = profiled_intervals(self.s_mm, H, g, x, sigma2, rows, where)
+        return replace(self, ci95_range_mN=ranges, s_ci95_range_mm=s_ranges)
+
+    def ci95_magnitude(self) -> np.ndarray:
+        """Half-width (K,) mN: the larger distance from the estimate to an interval end."""
+        mag = np.linalg.norm(self.forces_mN, axis=1)
+        return np.maximum(self.ci95_range_mN[:, 1] - mag, mag - self.ci95_range_mN[:, 0])
+
+
+def normal_directions_2d(tangents: np.ndarray, sides: tuple[int, ...]) -> np.ndarray:
+    """``±n`` with n = R(+90°) t, per contact, shape (K, 2)."""
+    n = np.stack([-tangents[:, 1], tangents[:, 0]], 1)
+    return n * np.asarray(sides, dtype=float)[:, None]
+
+
+def _unit_normals(forces: np.ndarray, tangents: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    _, fn = tangential_normal(forces, tangents)
+    nrm = np.linalg.norm(fn, axis=1, keepdims=True)
+    out = np.where(nrm > 1e-12, fn / np.maximum(nrm, 1e-300), fallback)
+    out -= np.einsum("kd,kd->k", out, tangents)[:, None] * tangents
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def _any_perpendicular(tangents: np.ndarray) -> np.ndarray:
+    seed = np.eye(tangents.shape[1])[np.argmin(np.abs(tangents), axis=1)]
+    v = seed - np.einsum("kd,kd->k", seed, tangents)[:, None] * tangents
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@dataclass
+class _QPResult:
+    x: np.ndarray
+    objective: float
+    G: np.ndarray
+    h: np.ndarray
+    Aeq: np.ndarray
+    backend: str
+    pattern: tuple
+    normal_dirs: np.ndarray
+
+
+def constrained_forces(
+    H: np.ndarray,
+    g: np.ndarray,
+    tangents: np.ndarray,
+    friction: FrictionCone,
+    sliding: SlidingDirection,
+    guess: np.ndarray | None = None,
+    patterns: list[tuple] | None = None,
+) -> _QPResult | None:
+    """Best stacked forces under friction and sliding for one linearization.
+
+    2D enumerates the side of each contact (the bowtie's two cones) and the
+    sliding signs; 3D takes the normal direction from ``guess`` (or the
+    unconstrained solution) and refines it (see ``rodforce.constraints.friction``).
+    """
+    K, d = tangents.shape
+    x_free, *_ = np.linalg.lstsq(H, g, rcond=None)
+    best: _QPResult | None = None
+    if d == 2:
+        side_choices = (1, -1) if friction.mu is not None else (1,)
+        side_sets = patterns or [
+            (sg, sides)
+            for sg in sliding.signs()
+            for sides in itertools.product(side_choices, repeat=K)
+        ]
+        bounds = _pattern_bounds(H, g, x_free, tangents, side_sets, friction.mu is not None)
+        for i in np.argsort(bounds, kind="stable"):
+            if best is not None and bounds[i] >= best.objective - 1e-12:
+                break  # every remaining pattern is bounded below by the incumbent
+            sg, sides = side_sets[i]
+            U = normal_directions_2d(tangents, sides)
+            res = _solve_pattern(H, g, tangents, U, friction, sliding, sg, (sg, sides))
+            if res is not None and (best is None or res.objective < best.objective - 1e-12):
+                best = res
+        return best
+    # Starts for the normal directions: the caller's guess, and (on a full search)
+    # the best fit with purely normal forces. The unconstrained fit is no start: its
+    # tangential parts are poorly observed and can be huge, and a start whose normal
+    # part points the wrong way clamps a force to zero, where the iteration is stuck.
+    starts = [] if guess is None else [np.asarray(guess, dtype=float)]
+    if guess is None or patterns is None:
+        starts.append(_normal_plane_fit(H, g, tangents))
+    for sg in sliding.signs() if patterns is None else [p[0] for p in patterns]:
+        for start in starts:
+            res = _iterate_normals(H, g, tangents, friction, sliding, sg, start)
+            if res is not None and (best is None or res.objective < best.objective - 1e-12):
+                best = res
+    return best
+
+
+def _normal_plane_fit(H: np.ndarray, g: np.ndarray, tangents: np.ndarray) -> np.ndarray:
+    """Unconstrained least-squares forces restricted to each contact's normal plane, (K, d).
+
+    The plane, not any basis of it, fixes the answer, so it turns with the shape.
+    """
+    K, d = tangents.shape
+    basis = np.linalg.svd(np.eye(d)[None] - tangents[:, :, None] * tangents[:, None, :])[0]
+    P = np.zeros((K * d, K * (d - 1)))
+    for k in range(K):
+        P[k * d : (k + 1) * d, k * (d - 1) : (k + 1) * (d - 1)] = basis[k][:, : d - 1]
+    y, *_ = np.linalg.lstsq(P.T @ H @ P, P.T @ g, rcond=None)
+    return (P @ y).reshape(K, d)
+
+
+def _iterate_normals(H, g, tangents, friction, sliding, sg, start) -> _QPResult | None:
+    """Fix each normal direction, solve the QP, re-aim the normals at the result."""
+    K, d = tangents.shape
+    U = _unit_normals(start, tangents, _any_perpendicular(tangents))
+    res = None
+    for _ in range(20):
+        cand = _solve_pattern(H, g, tangents, U, friction, sliding, sg, (sg, None))
+        if cand is None:
+            break
+        res = cand
+        U_new = _unit_normals(cand.x.reshape(K, d), tangents, U)
+        if np.max(np.abs(U_new - U)) < 1e-9:
+            break
+        U = U_new
+    return res
+
+
+def _pattern_bounds(H, g, x_free, tangents, side_sets, with_sides: bool) -> np.ndarray:
+    """Lower bounds on each 2D pattern's objective, from single half-spaces.
+
+    A pattern implies ``σ_k n_k·F_k ≥ 0`` (the side) and ``sign t_k·F_k ≥ 0`` (sliding).
+    Minimizing the quadratic under any one of them alone has the closed form
+    ``f_free + (a·x_free)² / (2 aᵀH⁻¹a)`` when ``a·x_free < 0``; the pattern's own
+    optimum, with all its constraints, can only be higher than the largest of these.
+    """
+    K, d = tangents.shape
+    Hinv = np.linalg.pinv(H)
+    f_free = -0.5 * float(g @ x_free)
+    normals = normal_directions_2d(tangents, (1,) * K)
+
+    def single(vec: np.ndarray, k: int) -> float:
+        a = np.zeros(K * d)
+        a[k * d : (k + 1) * d] = vec
+        v = float(a @ x_free)
+        q = float(a @ Hinv @ a)
+        return f_free + v * v / (2 * q) if v < 0 and q > 0 else f_free
+
+    side_b = {(k, sd): single(sd * normals[k], k) for k in range(K) for sd in (1, -1)}
+    slide_b = {(k, sg): single(sg * tangents[k], k) for k in range(K) for sg in (1, -1)}
+    out = np.empty(len(side_sets))
+    for i, (sg, sides) in enumerate(side_sets):
+        b = f_free
+        for k in range(K):
+            if with_sides:
+                b = max(b, side_b[(k, sides[k])])
+            if sg != 0:
+                b = max(b, slide_b[(k, sg)])
+        out[i] = b
+    return out
+
+
+def _solve_pattern(H, g, tangents, U, friction, sliding, sign, pattern) -> _QPResult | None:
+    Gf, hf = friction.linear_rows(tangents, U)
+    Gs, hs, Aeq, beq = sliding.linear_rows(tangents, sign)
+    G = np.vstack([Gf, Gs])
+    h = np.concatenate([hf, hs])
+    sol = solve_small_qp(H, g, G, h, Aeq, beq)
+    if sol.x is None:
+        return None
+    return _QPResult(sol.x, sol.objective, G, h, Aeq, sol.backend, pattern, U)
+
+
+def per_force_rows(
+    tangents: np.ndarray,
+    normal_dirs: np.ndarray,
+    friction: FrictionCone,
+    sliding: SlidingDirection,
+    sign: int,
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Each force's own constraints on its (d,) block: (G, h, A, b)."""
+    out = []
+    for t, u in zip(tangents, normal_dirs, strict=True):
+        Gf, hf = friction.linear_rows(t[None], u[None])
+        Gs, hs, A, b = sliding.linear_rows(t[None], sign)
+        out.append((np.vstack([Gf, Gs]), np.concatenate([hf, hs]), A, b))
+    return out
+
+
+def fit_support(
+    model: RodModel,
+    s_forces: np.ndarray,
+    friction: FrictionCone,
+    sliding: SlidingDirection,
+    iterations: int = 25,
+    lin: Linearization | None = None,
+    tol_mN: float = 1e-4,
+    intervals: bool = True,
+) -> SupportFit:
+    """Forces at fixed arclengths ``s_forces`` (K,) mm, re-linearized to a fixed point.
+
+    The iteration stops when no force component moves by more than
+    ``tol_mN + 1e-6 |F|``; it contracts linearly (rate 0.3–0.7 seen on simulated
+    frames), so a known anchor, the slowest case, needs 10–20 iterations.
+    """
+    s_forces = np.asarray(s_forces, dtype=float)
+    K, d = len(s_forces), model.dim
+    lin = lin or model.first_linearization()
+    x_prev: np.ndarray | None = None
+    qp: _QPResult | None = None
+    status, it = "optimal", 0
+    pattern: tuple | None = None
+    converged, change = False, np.inf
+    notes: list[str] = []
+    for it in range(1, max(iterations, 1) + 1):
+        A = model.design(lin, s_forces)
+        off = model.offset(lin)
+        Ar = model.project(A)
+        yr = model.project(model.y - off)
+        H = Ar.T @ Ar
+        g = Ar.T @ yr
+        tangents = model.tangents_at(lin, s_forces)
+        guess = None if x_prev is None else x_prev.reshape(K, d)
+        # Sides and sliding sign are enumerated on the first and the converged
+        # linearization only; in between the previous choice is kept.
+        qp = constrained_forces(
+            H, g, tangents, friction, sliding, guess, None if pattern is None else [pattern]
+        )
+        if qp is None:
+            status = "failed"
+            break
+        change = np.inf if x_prev is None else float(np.max(np.abs(qp.x - x_prev), initial=0.0))
+        converged = change < tol_mN + 1e-6 * float(np.max(np.abs(qp.x), initial=0.0))
+        # (On the first pass the sides were just enumerated: nothing to re-check.)
+        if (converged or it == iterations) and pattern is not None:
+            full = constrained_forces(H, g, tangents, friction, sliding, guess)
+            if full is not None and full.objective < qp.objective - 1e-12:
+                qp, converged = full, False
+        pattern = qp.pattern
+        fitted = model.predict(A, qp.x, off)
+        x_prev = qp.x
+        if converged or it == iterations:
+            break
+        lin = model.relinearize(fitted)
+    if qp is None:
+        raise RuntimeError("no feasible forces for this support")
+    if not converged and iterations > 1:
+        notes.append(
+            f"re-linearization stopped after {it} iterations with a last change of "
+            f"{change:.3g} mN (tolerance {tol_mN:g} mN)"
+        )
+    if friction.mu is None:
+        notes.append(
+            "friction.coefficient not given: tangential parts are unbounded and poorly "
+            "observable from shape"
+        )
+    resid_vec = yr - Ar @ qp.x
+    rss = float(resid_vec @ resid_vec)
+    n_rows = model.n * d
+    n_active_dof = len(qp.x) + model.n_anchor_params
+    sigma2 = rss / max(n_rows - n_active_dof, 1)
+    rows = per_force_rows(tangents, qp.normal_dirs, friction, sliding, qp.pattern[0])
+    # Callers whose positions are estimated skip these: their intervals are taken with
+    # the positions profiled out (:meth:`SupportFit.with_estimated_positions`).
+    ci_range = (magnitude_intervals(H, g, qp.x, sigma2, rows) if intervals
+                else np.full((K, 2), np.nan))
+    forces = qp.x.reshape(K, d)
+    residuals = np.linalg.norm(model.y.reshape(model.n, d) - fitted, axis=1)
+    return SupportFit(
+        s_mm=s_forces,
+        forces_mN=forces,
+        tangents=tangents,
+        positions_mm=model.points_at(lin, s_forces),
+        ci95_range_mN=ci_range,
+        sigma_mm=float(np.sqrt(sigma2)),
+        rss=rss,
+        residuals_mm=residuals,
+        fitted_mm=fitted,
+        iterations=it,
+        status=status,
+        backend=qp.backend,
+        lin=lin,
+        violations={
+            friction.name: friction.violation(forces, tangents),
+            sliding.name: sliding.violation(forces, tangents),
+        },
+        warnings=notes,
+        interval_inputs=(Ar, yr, rows, sigma2),
+    )

@@ -1,0 +1,137 @@
+"""Helpers shared by the tests (fixtures are in the ``conftest.py`` files).
+
+Paths of the repository, a ready app for the service tests, the Docker image's
+instructions read from ``docker/Dockerfile``, a free port, loading a benchmark script,
+and the pooled accuracy of a method on simulated frames.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import shlex
+import socket
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLES = REPO / "examples"
+DOCKERFILE = REPO / "docker" / "Dockerfile"
+
+
+# -- the service --------------------------------------------------------------------------
+def wait_ready(client, timeout_s: float = 60.0) -> None:
+    """Poll ``/readyz`` of a TestClient until 200 (fails on ``failed`` or timeout)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        r = client.get("/readyz")
+        if r.status_code == 200:
+            return
+        assert r.json()["status"] != "failed", r.json()
+        time.sleep(0.02)
+    raise AssertionError("service did not become ready")
+
+
+@contextlib.contextmanager
+def running_app(**settings) -> Iterator:
+    """A TestClient on a fresh app with ``Settings(**settings)``, once it is ready."""
+    from fastapi.testclient import TestClient
+
+    from rodforce.app.main import create_app
+    from rodforce.app.settings import Settings
+
+    settings.setdefault("example_file", EXAMPLES / "frame_known.json")
+    app = create_app(Settings(**settings))
+    with TestClient(app) as client:
+        wait_ready(client)
+        yield client
+
+
+def fields_of(reply: dict) -> list[str]:
+    """The ``field`` of every entry of an error reply."""
+    return [e["field"] for e in reply.get("errors", [])]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# -- the Docker image ---------------------------------------------------------------------
+def instructions(path: Path = DOCKERFILE) -> list[tuple[str, str]]:
+    """(INSTRUCTION, arguments) of a Dockerfile, continuation lines joined."""
+    out, buf = [], ""
+    for line in path.read_text().splitlines():
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        buf += " " + s.removesuffix("\\").strip()
+        if not s.endswith("\\"):
+            word, _, rest = buf.strip().partition(" ")
+            out.append((word.upper(), rest.strip()))
+            buf = ""
+    return out
+
+
+def runtime_stage() -> list[tuple[str, str]]:
+    """The instructions of the image's last stage (the one that runs)."""
+    ins = instructions()
+    last_from = max(i for i, (w, _) in enumerate(ins) if w == "FROM")
+    return ins[last_from:]
+
+
+def image_env() -> dict[str, str]:
+    """The runtime stage's ``ENV`` as a dict."""
+    env = {}
+    for word, rest in runtime_stage():
+        if word == "ENV":
+            for token in shlex.split(rest, comments=True):
+                k, _, v = token.partition("=")
+                env[k] = v
+    return env
+
+
+# -- benchmarks and accuracy --------------------------------------------------------------
+def load_benchmark(name: str):
+    """Import ``benchmarks/NAME.py`` as a module."""
+    if str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+    path = REPO / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"_bench_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses resolve annotations through sys.modules
+    spec.loader.exec_module(mod)
+    return mod
+
+
+ONE_TWO = ("planar", "soft_tip", "3d", "preshaped")
+"""The families with one or two forces."""
+
+
+def accuracy_summary(cases, families, method: str = "convex", frames: int = 20,
+                     seed: int = 303, **kw):
+    """Pooled scores (:class:`~rodforce.solver.evaluation.scoring.Summary`) of ``method``
+    on ``frames`` frames per family at 0.1 mm noise; each family gets its own seed (the
+    same seed would give every family the same force draws)."""
+    from rodforce.solver.evaluation.runs import run_case
+    from rodforce.solver.evaluation.scoring import Summary
+
+    summ = Summary()
+    for i, fam in enumerate(families):
+        rng = np.random.default_rng(seed + 10 * i + 1)
+        for case in cases(seed + 10 * i, frames, fam):
+            _, score = run_case(case, case.noisy_points(0.1, rng), method=method, **kw)
+            summ.add(score)
+    return summ
+
+
+def report(name: str, summ) -> None:
+    """Print a summary's headline figures (shown with ``pytest -s``)."""
+    print(f"{name}: count right {100 * summ.count_right_rate:.0f} %, position "
+          f"{summ.mean_position_error():.2f} mm, rel >= 50 mN {summ.mean_relative_pct(50):.1f} %"
+          f", |F| error {summ.mean_magnitude_error():.1f} mN over {len(summ.frames)} frames")

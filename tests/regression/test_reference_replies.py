@@ -1,0 +1,102 @@
+"""No answer changes unnoticed: every method's reply on 52 fixed frames, to 1e-9 relative.
+
+The frames and the replies they had are in ``reference_replies.json.gz``
+(``make_reference.py`` wrote them from the independent simulator's frames). A change
+meant to alter answers regenerates the file and says so in CHANGELOG.md; any other
+change must leave every number as it was. Timings (keys ending in ``_ms``) are not
+answers and are skipped. Every 13th frame runs in the fast lane, the rest are ``slow``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from tests.regression.make_reference import METHODS, reply, with_method
+
+REFERENCE = Path(__file__).with_name("reference_replies.json.gz")
+RTOL = 1e-9
+ATOL = 1e-9  # mm, mN, mm²: below any digit a reply shows
+
+
+# Keys the references carry that replies no longer have, each for a stated reason:
+# the force bound could not be set by any request (always 0), so it went in 0.2.0.
+REMOVED = {("solver", "constraint_violation", "force_bounds")}
+
+
+def _load() -> dict:
+    with gzip.open(REFERENCE, "rt") as fh:
+        data = json.load(fh)
+    for rep in data["replies"].values():
+        for *path, key in REMOVED:
+            node = rep
+            for part in path:
+                node = node.get(part) or {}
+            node.pop(key, None)
+    return data
+
+
+DATA = _load()
+
+
+def differences(got, want, path: str = "") -> list[str]:
+    """Where ``got`` differs from ``want`` beyond RTOL/ATOL (timings skipped)."""
+    if isinstance(want, dict):
+        if not isinstance(got, dict):
+            return [f"{path}: {type(got).__name__} instead of an object"]
+        keys = [k for k in set(want) | set(got) if not k.endswith("_ms")]
+        out = []
+        for k in sorted(keys):
+            if k not in got or k not in want:
+                out.append(f"{path}.{k}: {'missing' if k not in got else 'new'}")
+            else:
+                out += differences(got[k], want[k], f"{path}.{k}")
+        return out
+    if isinstance(want, list):
+        if not isinstance(got, list) or len(got) != len(want):
+            return [f"{path}: {got!r:.80} instead of {want!r:.80}"]
+        return [d for i, (g, w) in enumerate(zip(got, want, strict=True))
+                for d in differences(g, w, f"{path}[{i}]")]
+    if isinstance(want, float) or isinstance(got, float):
+        if not isinstance(got, int | float) or isinstance(got, bool):
+            return [f"{path}: {got!r} instead of {want!r}"]
+        if not math.isclose(got, want, rel_tol=RTOL, abs_tol=ATOL):
+            return [f"{path}: {got!r} instead of {want!r}"]
+        return []
+    return [] if got == want else [f"{path}: {got!r:.120} instead of {want!r:.120}"]
+
+
+def test_the_comparison_sees_a_change() -> None:
+    want = DATA["replies"]["planar-00/known"]
+    got = json.loads(json.dumps(want))
+    got["forces"][0]["magnitude_mN"] *= 1 + 1e-8
+    got["solver"]["time_ms"] += 5.0  # a timing: not an answer
+    assert differences(got, want) == [".forces[0].magnitude_mN: "
+                                      f"{got['forces'][0]['magnitude_mN']!r} instead of "
+                                      f"{want['forces'][0]['magnitude_mN']!r}"]
+
+
+def test_the_set_covers_every_family_and_method() -> None:
+    ids = [r["id"] for r in DATA["requests"]]
+    assert len(ids) >= 50
+    assert {i.rsplit("-", 1)[0] for i in ids} == {"planar", "3d", "soft_tip", "three_forces",
+                                                  "preshaped"}
+    assert set(DATA["replies"]) == {f"{i}/{m}" for i in ids for m in METHODS}
+
+
+@pytest.mark.parametrize(
+    "index", [pytest.param(i, marks=() if i % 13 == 0 else pytest.mark.slow,
+                           id=DATA["requests"][i]["id"])
+              for i in range(len(DATA["requests"]))])
+def test_replies_are_unchanged(index: int) -> None:
+    req = DATA["requests"][index]
+    bad = {}
+    for m in METHODS:
+        diff = differences(reply(with_method(req, m)), DATA["replies"][f"{req['id']}/{m}"])
+        if diff:
+            bad[m] = diff[:5]
+    assert not bad, bad
