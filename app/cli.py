@@ -37,6 +37,7 @@ def _solve(path: str):
     """Validate the request in ``path`` and estimate: (problem, result)."""
     from pydantic import ValidationError
 
+    from rodforce.app.messages import field_errors, one_line
     from rodforce.app.schemas import EstimateRequest
     from rodforce.solver.methods.estimate import estimate
 
@@ -46,9 +47,9 @@ def _solve(path: str):
     except (OSError, json.JSONDecodeError) as exc:
         raise _InputError(f"{path}: {exc}") from exc
     except ValidationError as exc:
-        raise _InputError("; ".join(_format_error(e) for e in exc.errors())) from exc
-    except InputError as exc:
-        raise _InputError(str(exc)) from exc
+        raise _InputError(one_line(field_errors(exc.errors()))) from exc
+    except InputError as exc:  # the same words as the HTTP 422
+        raise _InputError(one_line([{"field": exc.field, "message": exc.problem}])) from exc
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
@@ -97,15 +98,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     serve(host=args.host, port=args.port, workers=args.workers)
     return 0
-
-
-def _format_error(err: dict) -> str:
-    own = (err.get("ctx") or {}).get("error")
-    if isinstance(own, InputError):
-        return str(own)
-    loc = ".".join(str(p) for p in err.get("loc", ()))
-    msg = str(err.get("msg", "")).removeprefix("Value error, ")
-    return f"{loc}: {msg}" if loc and not msg.startswith(loc) else msg
 
 
 def main(argv: list[str] | None = None) -> int:

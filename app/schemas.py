@@ -27,13 +27,27 @@ from rodforce.solver import checks
 from rodforce.solver import problem as sp
 from rodforce.solver.model.preprocess import to_tip_to_base_mm
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Numbers must be JSON numbers: "1.5" as a string is refused, not converted.
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Count = Annotated[int, Field(strict=True)]
 # The numeric limits are the solver's (rodforce.solver.checks), shared with the library.
 COORD_LIMIT = checks.COORD_LIMIT_MM
-Coord = Annotated[float, Field(allow_inf_nan=False, ge=-COORD_LIMIT, le=COORD_LIMIT)]
+Coord = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-COORD_LIMIT, le=COORD_LIMIT)]
 MIN_LENGTH_MM = checks.MIN_LENGTH_MM
 EI_RANGE = checks.EI_RANGE_NMM2
 MAX_KNOWN_CONTACTS = checks.MAX_KNOWN_CONTACTS
+
+
+EI_REQUIRED = ("required: every force scales with the bending stiffness EI (N·mm²), so no "
+               "default is assumed; e.g. about 600 for a stiff 0.035\" guidewire (typical "
+               "values: docs/service.md, 'Bending stiffness')")
+
+
+MISSING = {("instrument",): ("instrument.bending_stiffness_Nmm2", EI_REQUIRED),
+           ("instrument", "bending_stiffness_Nmm2"): ("instrument.bending_stiffness_Nmm2",
+                                                      EI_REQUIRED)}
+"""Required fields whose "Field required" should say why: pydantic location -> (field,
+message)."""
 
 
 class Strict(BaseModel):
@@ -57,7 +71,9 @@ class Centerline(Strict):
         description="Instead of points: a whole 3D Slicer .mrk.json document; its first "
         "'Curve' markup is used, converted to LPS mm",
     )
-    order: Literal["tip_to_base", "base_to_tip"] = "tip_to_base"
+    order: Literal["auto", "tip_to_base", "base_to_tip"] = Field(
+        "auto", description="Which end is the tip; 'auto' decides from the data and says so "
+        "in fit.point_order (and in warnings when it read the points from the last)")
     units: Literal["mm", "px"] = "mm"
     pixel_spacing_mm: Finite | None = Field(
         None, gt=0, le=100, description="mm per pixel (units=px)"
@@ -100,9 +116,10 @@ class Centerline(Strict):
         return list(self._warnings)
 
     def points_mm(self) -> np.ndarray:
+        """The points in mm, in the order sent (``order`` goes to the Problem)."""
         return to_tip_to_base_mm(
-            np.asarray(self._points, dtype=float), self.order, self.units, self.pixel_spacing_mm
-        )
+            np.asarray(self._points, dtype=float), "tip_to_base", self.units,
+            self.pixel_spacing_mm)
 
 
 class RestShape(Strict):
@@ -117,7 +134,13 @@ class RestShape(Strict):
 
 class Instrument(Strict):
     bending_stiffness_Nmm2: Finite | list[list[Finite]] = Field(
-        200.0, description="EI in N·mm², or [[s_mm, EI_Nmm2], ...] piecewise linear from the tip"
+        ..., description="Required: EI in N·mm², or [[s_mm, EI_Nmm2], ...] piecewise linear "
+        "from the tip. Every force scales with it (typical values: docs/service.md)",
+    )
+    length_mm: Finite | None = Field(
+        None, gt=0, le=5000,
+        description="Optional: the instrument's length (mm); a longer centerline is refused "
+        "(coordinates in pixels sent as mm)",
     )
     rest_shape: RestShape | None = None
 
@@ -156,8 +179,8 @@ class Contacts(Strict):
         max_length=MAX_KNOWN_CONTACTS,
         description="Contact arclengths from the tip (mm): method 'known'",
     )
-    max_forces: int = Field(2, ge=1, le=3)
-    min_forces: int = Field(1, ge=0, le=3)
+    max_forces: Count = Field(2, ge=1, le=3)
+    min_forces: Count = Field(1, ge=0, le=3)
     min_spacing_mm: Finite = Field(10.0, ge=0)
     search_range_mm: list[Finite] | None = Field(
         None, description="[s_min, s_max] from the tip; default tip to 10 mm short of the base"
@@ -182,13 +205,13 @@ class Smoothing(Strict):
         None, ge=0, le=100,
         description="Savitzky–Golay window (mm); null chooses it from the estimated noise",
     )
-    polyorder: int = Field(3, ge=1, le=5)
+    polyorder: Count = Field(3, ge=1, le=5)
 
 
 class FrameSettings(Strict):
     """What a frame is solved with; shared by one request and by every frame of a batch."""
 
-    instrument: Instrument = Field(default_factory=Instrument)
+    instrument: Instrument = Field(..., description="Required: the instrument's stiffness")
     anchor: Anchor = Field(default_factory=Anchor)
     contacts: Contacts = Field(default_factory=Contacts)
     friction: Friction = Field(default_factory=Friction)
@@ -196,6 +219,18 @@ class FrameSettings(Strict):
     method: Literal["auto", "known", "paper", "convex", "global"] = "auto"
     solver: str | None = Field(None, description="Backend for the convex method, e.g. 'clarabel'")
     time_limit_ms: Finite | None = Field(None, gt=0, description="Per frame")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _plain_mistakes(cls, data):
+        """A Slicer document posted as the body: its field errors would not say what to do."""
+        if not isinstance(data, dict):
+            return data
+        if "markups" in data and "centerline" not in data:
+            raise InputError("body", "this is a 3D Slicer markups document; send it inside a "
+                             "request: {\"centerline\": {\"slicer_markups\": <the document>}, "
+                             "\"instrument\": {\"bending_stiffness_Nmm2\": <EI>}}")
+        return data
 
 
 class EstimateRequest(FrameSettings):
@@ -231,6 +266,8 @@ class EstimateRequest(FrameSettings):
         a, c = self.anchor, self.contacts
         return sp.Problem(
             points_mm=self.centerline.points_mm(),
+            order=self.centerline.order,
+            instrument_length_mm=self.instrument.length_mm,
             stiffness_table=self.instrument.table(),
             rest_points_mm=rest,
             anchor=sp.Anchor(
@@ -280,9 +317,19 @@ class ForceOut(BaseModel):
 
 
 class FitOut(BaseModel):
-    rms_residual_mm: float
+    rms_residual_mm: float = Field(..., description="RMS distance of the points from the "
+                                   "fitted shape (mm)")
     max_residual_mm: float
-    noise_sigma_mm: float | None = None
+    noise_sigma_mm: float | None = Field(
+        None, description="Residual per coordinate (mm): the noise the intervals assume")
+    point_noise_mm: float | None = Field(
+        None, description="Point-to-point noise seen in the centerline itself, model-free "
+        "(mm, at least 0.01)")
+    point_order: Literal["tip_to_base", "base_to_tip"] | None = Field(
+        None, description="The order the input points were taken in (first point the tip, "
+        "or the last)")
+    point_order_source: Literal["request", "data"] | None = Field(
+        None, description="'request': centerline.order said so; 'data': order auto decided")
 
 
 class SolverOut(BaseModel):

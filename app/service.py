@@ -114,7 +114,7 @@ class Service:
             "centerline.points"
         n = req.centerline.n_points
         if n > s.max_nodes:
-            raise errors.too_large(errors._join(prefix, field), n, "points", s.max_nodes,
+            raise errors.too_large(errors.join_field(prefix, field), n, "points", s.max_nodes,
                                    "MAX_NODES", "resample the centerline more coarsely")
         try:
             problem = req.to_problem()
@@ -149,7 +149,7 @@ class Service:
             # The numerical problem of this frame could not be solved: the input's fault.
             self.log.warning("solve failed", extra={"error": type(exc).__name__})
             out.error = errors.invalid([{
-                "field": errors._join(prefix, "solver"),
+                "field": errors.join_field(prefix, "solver"),
                 "message": f"this frame could not be solved: {exc or type(exc).__name__}",
                 "type": "solve_failed",
             }])

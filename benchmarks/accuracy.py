@@ -11,9 +11,10 @@ each
 (family, noise tier, frame) is one noisy view of a case, and every method sees exactly
 that view. Noise tiers: ``0``, ``0.05``, ``0.1``, ``0.25`` (mm, iid Gaussian per
 coordinate) and ``corr0.1`` (a smooth error of 0.1 mm amplitude normal to the curve,
-as segmentation bias gives). The Markdown report goes to stdout (and ``--out/accuracy.md``), progress and
-method errors to stderr; a method that raises is counted as failed on that frame and
-left out of the error statistics, it does not stop the run.
+as segmentation bias gives). The Markdown report goes to stdout (and
+``--out/accuracy.md``), progress and method errors to stderr; a method that raises is
+counted as failed on that frame and left out of the error statistics, it does not stop
+the run.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from rodforce.solver.problem import Anchor, Contacts, Friction, Problem, Result,
 
 _SECTIONS = {"anchor": Anchor, "contacts": Contacts, "friction": Friction,
              "smoothing": Smoothing}
-_VALUES = ("method", "solver", "time_limit_ms")
+_VALUES = ("method", "solver", "time_limit_ms", "order", "instrument_length_mm")
 
 
 def _section(name: str, value: Any) -> Any:
@@ -84,7 +84,8 @@ def estimate(points_mm: np.ndarray, bending_stiffness_Nmm2: float | Sequence[Seq
     Parameters
     ----------
     points_mm : array_like, shape (n, d)
-        Centerline points in mm, d in {2, 3}, ordered from the distal tip to the base.
+        Centerline points in mm, d in {2, 3}, ordered from the distal tip to the base
+        (or pass ``order="base_to_tip"``, or ``order="auto"`` to decide from the data).
     bending_stiffness_Nmm2 : float or array_like, shape (m, 2)
         EI in N·mm², or rows ``[s_mm, EI_Nmm2]`` piecewise linear in s from the tip.
     known_positions_mm : sequence of float, optional
@@ -93,8 +94,8 @@ def estimate(points_mm: np.ndarray, bending_stiffness_Nmm2: float | Sequence[Seq
     **settings
         ``anchor``, ``contacts``, ``friction``, ``smoothing`` (dicts with the request's
         keys, e.g. ``friction={"coefficient": 0.2, "sliding": "inserting"}``),
-        ``method``, ``solver``, ``time_limit_ms``; ``rest_points_mm`` (r, d) for a
-        pre-shaped instrument.
+        ``method``, ``solver``, ``time_limit_ms``, ``order``, ``instrument_length_mm``;
+        ``rest_points_mm`` (r, d) for a pre-shaped instrument.
 
     Returns
     -------

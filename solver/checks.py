@@ -46,6 +46,21 @@ def check_points_mm(points_mm: np.ndarray, field: str, min_points: int = MIN_POI
                                 f"{MIN_LENGTH_MM:g} mm); are the coordinates in mm?")
 
 
+def check_length(points_mm: np.ndarray, instrument_length_mm: float | None) -> None:
+    """A centerline cannot be longer than its instrument (2 % and 1 mm of slack for the
+    noise's stretch of a polyline)."""
+    if instrument_length_mm is None:
+        return
+    if not (np.isfinite(instrument_length_mm) and instrument_length_mm > 0):
+        raise InputError("instrument.length_mm", f"must be > 0, got {instrument_length_mm}")
+    length = float(np.linalg.norm(np.diff(np.asarray(points_mm, float), axis=0), axis=1).sum())
+    if length > 1.02 * instrument_length_mm + 1.0:
+        raise InputError("centerline.points", f"the centerline is {length:.0f} mm long, longer "
+                         f"than the instrument (instrument.length_mm {instrument_length_mm:g}); "
+                         "if the coordinates are pixels, set centerline.units 'px' and "
+                         "pixel_spacing_mm")
+
+
 def check_stiffness(value: float | Sequence[Sequence[float]] | np.ndarray,
                     field: str = "instrument.bending_stiffness_Nmm2") -> None:
     """EI (N·mm²): a positive number, or a table of rows ``[s_mm, EI_Nmm2]`` with
@@ -92,6 +107,20 @@ def check_anchor(mode: str, position_mm, tangent, dim: int) -> None:
         raise InputError("anchor", "position_mm and tangent must be finite numbers")
     if float(np.linalg.norm(tangent)) == 0:
         raise InputError("anchor.tangent", "must not be zero")
+
+
+def check_solver(name: str | None) -> None:
+    """``solver`` must name an installed CVXPY solver (``cvxpy:`` prefix allowed) or
+    ``scip``; checked whatever the method, so a typo is never silently ignored."""
+    if name is None:
+        return
+    import cvxpy as cp
+
+    installed = sorted(s.lower() for s in cp.installed_solvers())
+    key = str(name).strip().lower().removeprefix("cvxpy:")
+    if key not in installed and key != "scip":
+        raise InputError("solver", f"unknown solver {name!r}; installed: "
+                                   f"{', '.join(installed)}")
 
 
 def check_contacts(known_positions_mm, min_forces: int, max_forces: int,

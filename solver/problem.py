@@ -77,7 +77,8 @@ class Problem:
     Attributes
     ----------
     points_mm : ndarray, shape (n, d)
-        Measured centerline in mm, ordered from the distal tip to the base, d in {2, 3}.
+        Measured centerline in mm, d in {2, 3}, in the order ``order`` says (by default
+        from the distal tip to the base).
     stiffness_table : ndarray, shape (m, 2)
         ``[s_mm, EI_Nmm2]`` rows, piecewise linear in s (m = 1: constant).
     rest_points_mm : ndarray, shape (r, d) or None
@@ -87,6 +88,11 @@ class Problem:
     points_mm: np.ndarray
     stiffness_table: np.ndarray
     rest_points_mm: np.ndarray | None = None
+    order: Literal["tip_to_base", "base_to_tip", "auto"] = "tip_to_base"
+    instrument_length_mm: float | None = None
+    """The instrument's length (mm), when known: a longer centerline is refused."""
+    """How ``points_mm`` are ordered; ``auto``: decided from the data
+    (:func:`rodforce.solver.methods.estimate.orient`)."""
     anchor: Anchor = field(default_factory=Anchor)
     contacts: Contacts = field(default_factory=Contacts)
     friction: Friction = field(default_factory=Friction)
@@ -106,6 +112,7 @@ class Problem:
         from rodforce.solver import checks
 
         checks.check_points_mm(self.points_mm, "centerline.points")
+        checks.check_length(self.points_mm, self.instrument_length_mm)
         dim = np.shape(self.points_mm)[1]
         checks.check_stiffness(self.stiffness_table)
         if self.rest_points_mm is not None:
@@ -118,9 +125,13 @@ class Problem:
         checks.check_anchor(a.mode, a.position_mm, a.tangent, dim)
         checks.check_contacts(c.known_positions_mm, c.min_forces, c.max_forces,
                               c.min_spacing_mm, c.search_range_mm, c.grid_spacing_mm)
+        if self.order not in ("tip_to_base", "base_to_tip", "auto"):
+            raise InputError("centerline.order", f"must be tip_to_base, base_to_tip or auto, "
+                                                 f"got {self.order!r}")
         if self.method not in ("auto", "known", "paper", "convex", "global"):
             raise InputError("method", f"unknown method {self.method!r} (auto, known, "
                                        "paper, convex, global)")
+        checks.check_solver(self.solver)
         if self.method == "known" and not c.known_positions_mm:
             raise InputError("contacts.known_positions_mm", "method 'known' needs positions")
         if f.coefficient is not None and not (np.isfinite(f.coefficient)
@@ -151,20 +162,42 @@ class Force:
     def magnitude_mN(self) -> float:
         return float(np.linalg.norm(self.force_mN))
 
-    def to_dict(self) -> dict:
+    def to_dict(self, scale_mN: float | None = None) -> dict:
+        """The reply's force entry; force values below 1e-9 of ``scale_mN`` (default:
+        this force's magnitude) are 0, every number has :data:`SIGNIFICANT_DIGITS`."""
+        sc = self.magnitude_mN if scale_mN is None else scale_mN
+
+        def f(v) -> float:
+            return _number(v, sc)
+
         return {
-            "s_mm": float(self.s_mm),
-            "position_mm": [float(v) for v in self.position_mm],
-            "force_mN": [float(v) for v in self.force_mN],
-            "magnitude_mN": self.magnitude_mN,
-            "normal_mN": float(self.normal_mN),
-            "tangential_mN": float(self.tangential_mN),
-            "ci95_mN": float(self.ci95_mN),
+            "s_mm": _number(self.s_mm),
+            "position_mm": [_number(v) for v in self.position_mm],
+            "force_mN": [f(v) for v in self.force_mN],
+            "magnitude_mN": f(self.magnitude_mN),
+            "normal_mN": f(self.normal_mN),
+            "tangential_mN": f(self.tangential_mN),
+            "ci95_mN": f(self.ci95_mN),
             "ci95_range_mN": None if self.ci95_range_mN is None
-            else [float(v) for v in self.ci95_range_mN],
+            else [f(v) for v in self.ci95_range_mN],
             "s_ci95_range_mm": None if self.s_ci95_range_mm is None
-            else [float(v) for v in self.s_ci95_range_mm],
+            else [_number(v) for v in self.s_ci95_range_mm],
         }
+
+
+SIGNIFICANT_DIGITS = 10
+"""Digits a reply's numbers keep: below the precision of any solve (relative 5e-11)."""
+
+
+def _number(value: float, scale: float | None = None) -> float:
+    """``value`` to :data:`SIGNIFICANT_DIGITS` digits, and 0 below 1e-9 of ``scale``
+    (a tangential part of 5e-14 mN beside 70 mN is rounding, not a force)."""
+    v = float(value)
+    if not np.isfinite(v):
+        return v
+    if scale is not None and abs(v) < 1e-9 * abs(scale):
+        return 0.0
+    return float(f"{v:.{SIGNIFICANT_DIGITS}g}")
 
 
 @dataclass
@@ -185,28 +218,39 @@ class Result:
     fitted_points_mm: np.ndarray | None = None  # (n, d) model shape, tip to base
     s_nodes_mm: np.ndarray | None = None  # (n,)
     noise_sigma_mm: float | None = None
+    point_noise_mm: float | None = None  # model-free noise seen in the points (mm)
+    point_order: str | None = None  # the order the input points were taken in
+    point_order_source: str | None = None  # "request" or "data"
 
     def to_dict(self) -> dict:
+        """The reply (``EstimateResponse``): numbers rounded by :func:`_number`, force
+        values below 1e-9 of the largest force set to 0."""
+        scale = max((f.magnitude_mN for f in self.forces), default=0.0)
         solver = {
             "method": self.method,
             "backend": self.backend,
             "status": self.status,
-            "time_ms": float(self.time_ms),
+            "time_ms": round(float(self.time_ms), 3),
             "iterations": int(self.iterations),
         }
         if self.certificate is not None:
             solver["certificate"] = self.certificate
         if self.constraint_violation:
             solver["constraint_violation"] = {
-                k: float(v) for k, v in self.constraint_violation.items()
+                k: _number(v, scale if k in ("friction", "sliding") else 1.0)
+                for k, v in self.constraint_violation.items()
             }
         return {
-            "forces": [f.to_dict() for f in self.forces],
+            "forces": [f.to_dict(scale) for f in self.forces],
             "fit": {
-                "rms_residual_mm": float(self.rms_residual_mm),
-                "max_residual_mm": float(self.max_residual_mm),
+                "rms_residual_mm": _number(self.rms_residual_mm),
+                "max_residual_mm": _number(self.max_residual_mm),
                 "noise_sigma_mm": None if self.noise_sigma_mm is None
-                else float(self.noise_sigma_mm),
+                else _number(self.noise_sigma_mm),
+                "point_noise_mm": None if self.point_noise_mm is None
+                else _number(self.point_noise_mm),
+                "point_order": self.point_order,
+                "point_order_source": self.point_order_source,
             },
             "solver": solver,
             "warnings": list(self.warnings),

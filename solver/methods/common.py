@@ -119,6 +119,12 @@ def result_from_fit(fit: SupportFit, model: RodModel, method: str, t0: float,
 POOR_FIT_RATIO = 3.0
 
 
+def point_noise_mm(model: RodModel) -> float:
+    """The model-free noise per coordinate seen in the points (mm), at least the
+    resolution floor :data:`~rodforce.solver.model.count_rule.SIGMA_FLOOR_MM`."""
+    return max(model.cl.noise_sigma_mm, SIGMA_FLOOR_MM)
+
+
 def fit_quality_warnings(residual_sigma_mm: float, model: RodModel) -> list[str]:
     """A warning when the residual is far above the noise seen in the points themselves.
 
@@ -128,12 +134,14 @@ def fit_quality_warnings(residual_sigma_mm: float, model: RodModel) -> list[str]
     segmentation error, a shape no rod in equilibrium takes), and the forces are
     suspect even though the solve succeeded.
     """
-    noise = max(model.cl.noise_sigma_mm, SIGMA_FLOOR_MM)
+    noise = point_noise_mm(model)
     if residual_sigma_mm > POOR_FIT_RATIO * noise:
         return [
-            f"fit: the residual ({residual_sigma_mm:.3g} mm per coordinate) is "
-            f"{residual_sigma_mm / noise:.1f}x the noise seen in the points ({noise:.3g} mm): "
-            "the shape is not explained by these contacts and this stiffness; treat the "
+            f"fit: the residual per coordinate ({residual_sigma_mm:.3g} mm, "
+            f"fit.noise_sigma_mm) is {residual_sigma_mm / noise:.1f} times the noise seen in "
+            f"the points ({noise:.3g} mm, fit.point_noise_mm): these contacts and this "
+            "stiffness do not explain the shape (an unmodelled contact, a wrong "
+            "instrument.bending_stiffness_Nmm2, or smooth segmentation error); treat the "
             "forces with caution"
         ]
     return []

@@ -310,8 +310,9 @@ def estimate_global(problem: Problem, model: RodModel) -> Result:
         result.warnings.append("global: time limit reached; best support found so far, "
                                "see the certificate's gap")
     if not all(o.exact_solves for o in outcomes.values()):
-        result.warnings.append("global: 3D friction is solved by inner cones; the lower "
-                               "bound relaxes it to the sliding half-spaces")
+        # an internal of the certificate, not something a user can act on
+        result.certificate["notes"] = ["3D friction is solved by inner cones; the lower "
+                                       "bound relaxes it to the sliding half-spaces"]
     if problem.solver and not use_scip:
         result.warnings.append(f"solver: {problem.solver!r} is not used by the exact search "
                                "(use 'scip' for the mixed-integer path)")

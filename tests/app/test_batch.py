@@ -60,7 +60,8 @@ def test_batch_shared_settings_apply_and_frames_may_override(client, known):
 def test_batch_shell_errors_are_422(client, known):
     r = client.post("/v1/estimate/batch", json=_batch(known, []))
     assert r.status_code == 422 and fields_of(r.json()) == ["frames"]
-    r = client.post("/v1/estimate/batch", json={"frames": {"a": 1}})
+    r = client.post("/v1/estimate/batch", json={"frames": {"a": 1},
+                                                 "instrument": known["instrument"]})
     assert r.status_code == 422 and fields_of(r.json()) == ["frames"]
     bad = _batch(known, [{"centerline": known["centerline"]}])
     bad["instrument"] = {"bending_stiffness_Nmm2": -1}

@@ -198,7 +198,8 @@ def test_concurrent_frames_are_all_answered(server):
 
 def test_bad_input_over_http_is_422(server):
     status, reply = _post(server.port, "/v1/estimate", b'{"centerline": {"points": [[0, NaN]]}}')
-    assert status == 422 and reply["errors"][0]["field"].startswith("centerline.points")
+    assert status == 422
+    assert any(e["field"].startswith("centerline.points") for e in reply["errors"]), reply
     status, reply = _post(server.port, "/v1/simulate",
                           json.dumps({"loads": [{"s_mm": 20, "normal_mN": 30}],
                                       "n_nodes": 11}).encode())

@@ -26,6 +26,9 @@ ATOL = 1e-9  # mm, mN, mm²: below any digit a reply shows
 # Keys the references carry that replies no longer have, each for a stated reason:
 # the force bound could not be set by any request (always 0), so it went in 0.2.0.
 REMOVED = {("solver", "constraint_violation", "force_bounds")}
+# Warnings the references carry that were moved on purpose (0.2.0): an internal of the
+# 3D search is now in solver.certificate.notes, not a warning a user cannot act on.
+MOVED_WARNINGS = ("global: 3D friction is solved by inner cones",)
 
 
 def _load() -> dict:
@@ -37,34 +40,36 @@ def _load() -> dict:
             for part in path:
                 node = node.get(part) or {}
             node.pop(key, None)
+        rep["warnings"] = [w for w in rep["warnings"] if not w.startswith(MOVED_WARNINGS)]
     return data
 
 
 DATA = _load()
 
 
-def differences(got, want, path: str = "") -> list[str]:
-    """Where ``got`` differs from ``want`` beyond RTOL/ATOL (timings skipped)."""
+def differences(got, want, path: str = "", atol: float = ATOL) -> list[str]:
+    """Where ``got`` differs from ``want`` beyond RTOL/``atol`` (timings skipped)."""
     if isinstance(want, dict):
         if not isinstance(got, dict):
             return [f"{path}: {type(got).__name__} instead of an object"]
-        keys = [k for k in set(want) | set(got) if not k.endswith("_ms")]
+        # a new key is a new field, not a changed answer; a missing one is
+        keys = [k for k in want if not k.endswith("_ms")]
         out = []
         for k in sorted(keys):
-            if k not in got or k not in want:
-                out.append(f"{path}.{k}: {'missing' if k not in got else 'new'}")
+            if k not in got:
+                out.append(f"{path}.{k}: missing")
             else:
-                out += differences(got[k], want[k], f"{path}.{k}")
+                out += differences(got[k], want[k], f"{path}.{k}", atol)
         return out
     if isinstance(want, list):
         if not isinstance(got, list) or len(got) != len(want):
             return [f"{path}: {got!r:.80} instead of {want!r:.80}"]
         return [d for i, (g, w) in enumerate(zip(got, want, strict=True))
-                for d in differences(g, w, f"{path}[{i}]")]
+                for d in differences(g, w, f"{path}[{i}]", atol)]
     if isinstance(want, float) or isinstance(got, float):
         if not isinstance(got, int | float) or isinstance(got, bool):
             return [f"{path}: {got!r} instead of {want!r}"]
-        if not math.isclose(got, want, rel_tol=RTOL, abs_tol=ATOL):
+        if not math.isclose(got, want, rel_tol=RTOL, abs_tol=atol):
             return [f"{path}: {got!r} instead of {want!r}"]
         return []
     return [] if got == want else [f"{path}: {got!r:.120} instead of {want!r:.120}"]
@@ -96,7 +101,10 @@ def test_replies_are_unchanged(index: int) -> None:
     req = DATA["requests"][index]
     bad = {}
     for m in METHODS:
-        diff = differences(reply(with_method(req, m)), DATA["replies"][f"{req['id']}/{m}"])
+        want = DATA["replies"][f"{req['id']}/{m}"]
+        # a reply sets values below 1e-9 of its largest force to 0
+        scale = max((f["magnitude_mN"] for f in want["forces"]), default=0.0)
+        diff = differences(reply(with_method(req, m)), want, atol=max(ATOL, 1e-9 * scale))
         if diff:
             bad[m] = diff[:5]
     assert not bad, bad

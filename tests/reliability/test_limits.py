@@ -105,7 +105,8 @@ def check_grid(app):
 def check_batch(app):
     small = resampled(200)
     frames = [{"centerline": small["centerline"]}] * 2
-    body = {"frames": frames, "contacts": small["contacts"], "method": "known"}
+    body = {"frames": frames, "contacts": small["contacts"], "method": "known",
+            "instrument": small["instrument"]}
     assert app.post("/v1/estimate/batch", json=body).json()["succeeded"] == 2
     refused(app.post("/v1/estimate/batch", json={**body, "frames": frames * 2}), "frames",
             "RODFORCE_MAX_BATCH_FRAMES")

@@ -110,7 +110,8 @@ def test_serves_as_an_unprivileged_user_with_nothing_writable(tmp_path):
             body = KNOWN if method == "known" else {**UNKNOWN, "method": method}
             assert _call(port, "/v1/estimate", body)[0] == 200, method
         batch = {"frames": [{"centerline": KNOWN["centerline"]}],
-                 "contacts": KNOWN["contacts"], "method": "known"}
+                 "contacts": KNOWN["contacts"], "method": "known",
+                 "instrument": KNOWN["instrument"]}
         assert _call(port, "/v1/estimate/batch", batch)[1]["succeeded"] == 1
         sim = {"loads": [{"s_mm": 20, "normal_mN": 30}], "n_nodes": 11}
         assert _call(port, "/v1/simulate", sim)[0] == 200  # the child process too

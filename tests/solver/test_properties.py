@@ -119,7 +119,7 @@ def _request(points: np.ndarray, **centerline) -> EstimateRequest:
 @SETTINGS
 @given(shapes)
 def test_point_order_does_not_matter(points) -> None:
-    a = estimate(_request(points).to_problem())
+    a = estimate(_request(points, order="tip_to_base").to_problem())
     b = estimate(_request(points[::-1], order="base_to_tip").to_problem())
     np.testing.assert_allclose(forces(a), forces(b), rtol=1e-9, atol=1e-9)
 
