@@ -17,7 +17,11 @@ import numpy as np
 from rodforce.constraints.friction import FrictionCone, SlidingDirection, tangential_normal
 from rodforce.solver.fit.small_qp import solve_small_qp
 from rodforce.solver.model.rod import Linearization, RodModel
-from rodforce.solver.uncertainty.intervals import magnitude_intervals, position_augmented
+from rodforce.solver.uncertainty.intervals import (
+    correlation_factor,
+    magnitude_intervals,
+    position_augmented,
+)
 from rodforce.solver.uncertainty.positions import profiled_intervals
 
 Z95 = 1.959963984540054
@@ -338,10 +342,13 @@ def fit_support(
     n_rows = model.n * d
     n_active_dof = len(qp.x) + model.n_anchor_params
     sigma2 = rss / max(n_rows - n_active_dof, 1)
+    # Correlated residuals (smooth segmentation error, pixels) widen the intervals.
+    sigma2_ci = sigma2 * correlation_factor(Ar, resid_vec, H, qp.x, model.n, d,
+                                            float(np.median(np.diff(model.s))))
     rows = per_force_rows(tangents, qp.normal_dirs, friction, sliding, qp.pattern[0])
     # Callers whose positions are estimated skip these: their intervals are taken with
     # the positions profiled out (:meth:`SupportFit.with_estimated_positions`).
-    ci_range = (magnitude_intervals(H, g, qp.x, sigma2, rows) if intervals
+    ci_range = (magnitude_intervals(H, g, qp.x, sigma2_ci, rows) if intervals
                 else np.full((K, 2), np.nan))
     forces = qp.x.reshape(K, d)
     residuals = np.linalg.norm(model.y.reshape(model.n, d) - fitted, axis=1)
@@ -364,5 +371,5 @@ def fit_support(
             sliding.name: sliding.violation(forces, tangents),
         },
         warnings=notes,
-        interval_inputs=(Ar, yr, rows, sigma2),
+        interval_inputs=(Ar, yr, rows, sigma2_ci),
     )

@@ -12,6 +12,7 @@ fallback chain (:func:`fallback_chain`). Methods register themselves in
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -103,7 +104,7 @@ def estimate(problem: Problem) -> Result:
     load_methods()  # first call only: imports are not the frame's time
     t0 = time.perf_counter()
     problem.validate()
-    problem, model, order_used, source, notes = orient(problem)
+    problem, model, order_used, source, notes, check = orient(problem)
     notes += input_notes(problem, model)
     method, note = choose_method(problem, model)
     if method != "known" and problem.max_grid_candidates is not None:
@@ -111,7 +112,7 @@ def estimate(problem: Problem) -> Result:
     result = solve_with_fallback(problem, model, method)
     if note:
         result.warnings.append(note)
-    result.warnings += notes + output_notes(result)
+    result.warnings += notes + check(result) + output_notes(result)
     result.point_noise_mm = point_noise_mm(model)
     result.point_order, result.point_order_source = order_used, source
     result.time_ms = (time.perf_counter() - t0) * 1e3
@@ -134,7 +135,11 @@ def _reversed(problem: Problem) -> Problem:
     return replace(problem, points_mm=np.ascontiguousarray(problem.points_mm[::-1]))
 
 
-def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str]]:
+def _no_check(result: Result) -> list[str]:
+    return []
+
+
+def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str], Callable]:
     """Put the points tip first, as ``problem.order`` says or, for ``auto``, as the data
     say; warn when an explicit order looks wrong.
 
@@ -145,7 +150,9 @@ def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str]]:
     cannot; then the first point is taken as the tip and a warning says so.
 
     Returns the problem with tip-first points and ``order="tip_to_base"``, its model,
-    the order the input was taken in, ``"request"`` or ``"data"``, and warnings.
+    the order the input was taken in, ``"request"`` or ``"data"``, warnings, and a check
+    of the solved result (an explicit order with known positions is compared with the
+    other orientation after the solve, so that it costs one extra fit, not two).
     """
     asked = problem.order
     taken = "base_to_tip" if asked == "base_to_tip" else "tip_to_base"
@@ -155,15 +162,27 @@ def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str]]:
     other_name = "base_to_tip" if taken == "tip_to_base" else "tip_to_base"
     flip = False
     note = None
-    if given.contacts.known_positions_mm and "known" in METHODS:
+    uses_positions = given.method in ("known", "auto") and bool(given.contacts.known_positions_mm)
+    if uses_positions and "known" in METHODS:
         other = _reversed(given)
-        other_model = build_model(other)
-        rms_this = METHODS["known"](given, model).rms_residual_mm
-        rms_other = METHODS["known"](other, other_model).rms_residual_mm
-        if rms_this > ORDER_RMS_RATIO * rms_other:
-            flip = asked == "auto"
-            note = (f"the known positions fit {rms_this / rms_other:.1f} times better with "
-                    f"the points read {other_name.replace('_', ' ')}")
+        rms_other = METHODS["known"](other, build_model(other)).rms_residual_mm
+
+        def worse(rms_this: float) -> str | None:
+            if rms_this > ORDER_RMS_RATIO * rms_other:
+                return (f"the known positions fit {rms_this / rms_other:.1f} times better "
+                        f"with the points read {other_name.replace('_', ' ')}")
+            return None
+
+        if asked != "auto":
+            def check(result: Result) -> list[str]:
+                why = worse(result.rms_residual_mm)
+                return [] if why is None else [
+                    f"centerline.order: the points are read {taken.replace('_', ' ')} as "
+                    f"requested, but {why}: check which end is the tip"]
+
+            return given, model, taken, "request", [], check
+        note = worse(METHODS["known"](given, model).rms_residual_mm)
+        flip = note is not None
     elif given.rest_points_mm is None:  # a pre-shaped tip is curved at rest
         chi_first, chi_last = end_curvature_chi2(model.cl.raw_mm, model.cl.s_mm,
                                                  point_noise_mm(model))
@@ -172,21 +191,22 @@ def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str]]:
             note = ("the curvature vanishes at the last point, not the first, as it does at "
                     "a free tip")
         elif asked == "auto" and abs(chi_first - chi_last) < DECISIVE_CHI2:
-            return given, model, taken, "data", [UNDECIDED_ORDER]
+            return given, model, taken, "data", [UNDECIDED_ORDER], _no_check
     elif asked == "auto":
-        return given, model, taken, "data", [UNDECIDED_ORDER]
+        return given, model, taken, "data", [UNDECIDED_ORDER], _no_check
     if asked == "auto":
         if not flip:
-            return given, model, taken, "data", []
+            return given, model, taken, "data", [], _no_check
         flipped = replace(_reversed(given), order="tip_to_base")
         return flipped, build_model(flipped), other_name, "data", [
             f"centerline.order: the points were read {other_name.replace('_', ' ')} (last "
-            f"point the tip): {note}; set centerline.order to say which end is the tip"]
+            f"point the tip): {note}; set centerline.order to say which end is the tip"
+        ], _no_check
     if note:
         return given, model, taken, "request", [
             f"centerline.order: the points are read {taken.replace('_', ' ')} as requested, "
-            f"but {note}: check which end is the tip"]
-    return given, model, taken, "request", []
+            f"but {note}: check which end is the tip"], _no_check
+    return given, model, taken, "request", [], _no_check
 
 
 # -- plausibility --------------------------------------------------------------------

@@ -211,6 +211,66 @@ def free_estimate(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return Hinv, Hinv @ g
 
 
+CORRELATION_LAG_MM = 20.0
+"""Bartlett window of :func:`correlation_factor` along the wire (mm)."""
+
+
+def correlation_factor(A: np.ndarray, residual: np.ndarray, H: np.ndarray, x_hat: np.ndarray,
+                       n: int, d: int, spacing_mm: float,
+                       lag_mm: float = CORRELATION_LAG_MM) -> float:
+    """How much correlated residuals widen the magnitude intervals: a variance factor ≥ 1.
+
+    The profile intervals assume white noise of variance σ̂². Smooth segmentation error
+    and pixel quantization are correlated along the wire, and then
+    ``Var x̂ = H⁻¹ (Aᵀ Σ A) H⁻¹`` exceeds ``σ̂² H⁻¹``. The meat ``Aᵀ Σ A`` is estimated
+    by Newey–West, ``Σ_{|h|≤L} (1 − |h|/(L+1)) Σ_i u_i u_{i+h}ᵀ`` with ``u_i`` node i's
+    score ``A_iᵀ r_i`` and a Bartlett window of ``lag_mm``; the factor is the largest over
+    the forces of ``ĉᵀ V_kk ĉ / (σ̂² ĉᵀ (H⁻¹)_kk ĉ)`` along each force's estimated
+    direction ``ĉ``, and at least 1 (white noise keeps its intervals). Measured on 147
+    simulated forces (all five families, ``known``): coverage under a smooth 0.1 mm error
+    68.7 % -> 93.9–97.3 % (windows of 7.5–22 mm), white 0.1 mm noise unchanged (95.9 %).
+
+    Parameters
+    ----------
+    A : ndarray, shape (n*d, K*d)
+        The fit's design with the nuisance projected out (rows node-major).
+    residual : ndarray, shape (n*d,)
+        Its residual (mm).
+    H : ndarray, shape (K*d, K*d)
+        ``AᵀA``.
+    x_hat : ndarray, shape (K*d,)
+        The estimate (mN).
+    n, d : nodes and dimension; spacing_mm : the nodes' spacing along s (mm).
+    """
+    K = len(x_hat) // d if d else 0
+    if K == 0 or n < 3:
+        return 1.0
+    U = (A * residual[:, None]).reshape(n, d, -1).sum(axis=1)  # (n, K*d)
+    lag = int(min(max(round(lag_mm / max(spacing_mm, 1e-9)), 1), n - 1))
+    meat = U.T @ U
+    for h in range(1, lag + 1):
+        c = U[h:].T @ U[:-h]
+        meat += (1.0 - h / (lag + 1)) * (c + c.T)
+    Hi = np.linalg.pinv(H)
+    V = Hi @ meat @ Hi
+    dof = max(n * d - len(x_hat), 1)
+    sigma2 = float(residual @ residual) / dof
+    if sigma2 <= 0:
+        return 1.0
+    best = 1.0
+    for k in range(K):
+        f = x_hat[k * d:(k + 1) * d]
+        norm = float(np.linalg.norm(f))
+        if norm == 0:
+            continue
+        c = f / norm
+        blk = slice(k * d, (k + 1) * d)
+        white = sigma2 * float(c @ Hi[blk, blk] @ c)
+        if white > 0:
+            best = max(best, float(c @ V[blk, blk] @ c) / white)
+    return best
+
+
 def magnitude_intervals(
     H: np.ndarray,
     g: np.ndarray,

@@ -23,25 +23,9 @@ RTOL = 1e-9
 ATOL = 1e-9  # mm, mN, mm²: below any digit a reply shows
 
 
-# Keys the references carry that replies no longer have, each for a stated reason:
-# the force bound could not be set by any request (always 0), so it went in 0.2.0.
-REMOVED = {("solver", "constraint_violation", "force_bounds")}
-# Warnings the references carry that were moved on purpose (0.2.0): an internal of the
-# 3D search is now in solver.certificate.notes, not a warning a user cannot act on.
-MOVED_WARNINGS = ("global: 3D friction is solved by inner cones",)
-
-
 def _load() -> dict:
     with gzip.open(REFERENCE, "rt") as fh:
-        data = json.load(fh)
-    for rep in data["replies"].values():
-        for *path, key in REMOVED:
-            node = rep
-            for part in path:
-                node = node.get(part) or {}
-            node.pop(key, None)
-        rep["warnings"] = [w for w in rep["warnings"] if not w.startswith(MOVED_WARNINGS)]
-    return data
+        return json.load(fh)
 
 
 DATA = _load()

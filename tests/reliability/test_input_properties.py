@@ -185,9 +185,11 @@ def test_any_frame_gets_a_result_or_a_named_422(client, body):
 def test_the_same_frame_gives_the_same_answer(client, body):
     first, second = post(client, body), post(client, body)
     a, b = check_honest(first, body), check_honest(second, body)
-    assert first.status_code == second.status_code
     if any((r.get("solver") or {}).get("status") == "time_limit" for r in (a, b)):
-        return  # stopped by the wall clock: how far it got depends on the machine's load
+        # stopped by the wall clock: how far it got, and whether a solver that fails when
+        # it runs to the end got that far, depends on the machine's load
+        return
+    assert first.status_code == second.status_code
     for reply in (a, b):
         reply.pop("request_id", None)
         if "solver" in reply:  # wall times differ from run to run

@@ -71,6 +71,46 @@ def test_confidence_interval_coverage(cases) -> None:
     assert 0.85 <= coverage <= 0.99
 
 
+@pytest.mark.slow
+def test_coverage_holds_under_smooth_segmentation_error(cases) -> None:
+    """A smooth 0.1 mm error (correlated along the wire) is what white-noise intervals
+    miss; the correlation-corrected intervals still cover >= 85 % (all five families)."""
+    hits, total = 0, 0
+    for fam in ("planar", "3d", "soft_tip", "three_forces", "preshaped"):
+        rng = np.random.default_rng(17)
+        for case in cases(404, 10, fam):
+            res, _ = run_case(case, case.correlated_noisy_points(0.1, rng), method="known")
+            order = np.argsort(case.true_s_mm)
+            true_mag = np.linalg.norm(case.true_forces_mN[order], axis=1)
+            for f, m in zip(res.forces, true_mag, strict=True):
+                hits += int(f.ci95_range_mN[0] <= m <= f.ci95_range_mN[1])
+                total += 1
+    coverage = hits / total
+    print(f"smooth-error ci95 coverage {100 * coverage:.1f} % over {total} forces")
+    assert total >= 80
+    assert coverage >= 0.85
+
+
+def test_correlation_factor_sees_correlated_residuals_only() -> None:
+    from rodforce.solver.uncertainty.intervals import correlation_factor
+
+    rng = np.random.default_rng(1)
+    n, d = 500, 2
+    s = np.linspace(0.0, 200.0, n)
+    A = np.zeros((n * d, d))
+    A[0::2, 0] = np.sin(s / 60.0)  # smooth columns, as a force's are
+    A[1::2, 1] = np.cos(s / 45.0)
+    H = A.T @ A
+    x = np.array([50.0, -20.0])
+    white = [correlation_factor(A, rng.normal(0, 0.1, n * d), H, x, n, d, 0.4)
+             for _ in range(20)]
+    smooth = np.repeat(0.1 * np.sin(2 * np.pi * s / 40.0 + 1.0), d)
+    smooth += rng.normal(0, 0.02, n * d)
+    assert np.median(white) < 1.3
+    assert correlation_factor(A, smooth, H, x, n, d, 0.4) > 3.0
+    assert correlation_factor(A, np.zeros(n * d), H, x, n, d, 0.4) == 1.0
+
+
 def test_friction_holds_in_result(cases) -> None:
     rng = np.random.default_rng(3)
     for case in cases(101, N_FRAMES, "planar"):

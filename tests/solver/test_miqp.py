@@ -75,7 +75,8 @@ def test_estimate_with_scip_matches_exact(cases) -> None:
     case = cases(111, 3, "planar")[0]
     p, _, _ = _setup(case, 0, 10.0)
     exact = estimate(p)
-    scip = estimate(dataclasses.replace(p, solver="scip", time_limit_ms=60_000.0))
+    # a margin that holds on a loaded machine (unloaded: about 5 s)
+    scip = estimate(dataclasses.replace(p, solver="scip", time_limit_ms=300_000.0))
     assert scip.backend == "scip" and scip.status == "optimal"
     assert [round(f.s_mm, 6) for f in scip.forces] == [round(f.s_mm, 6) for f in exact.forces]
     for row in scip.certificate["by_count"]:
