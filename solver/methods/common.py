@@ -28,6 +28,7 @@ from rodforce.solver.model.count_rule import (
 )
 from rodforce.solver.model.design import build_grid_system
 from rodforce.solver.model.grid import candidate_grid
+from rodforce.solver.model.preprocess import prepare
 from rodforce.solver.model.rod import RodModel
 from rodforce.solver.problem import Force, Problem, Result
 
@@ -50,6 +51,18 @@ def register(name: str, unsuited: WhyNotFn | None = None) -> Callable[[MethodFn]
         return fn
 
     return deco
+
+
+def build_model(problem: Problem) -> RodModel:
+    """The prepared centerline and the rod model of ``problem`` (shared by all attempts)."""
+    cl = prepare(problem.points_mm, problem.smoothing)
+    bad = np.flatnonzero(~np.all(np.isfinite(cl.tangents), axis=1))
+    if len(bad):
+        # An exact fold (p[i-1] == p[i+1]) has no tangent; NaN would reach the methods.
+        raise InputError(
+            "centerline.points", f"the centerline folds back on itself near point {bad[0]} "
+            "(counted from the tip, duplicates removed); a rod cannot turn by 180°")
+    return RodModel(cl, problem.stiffness_table, problem.anchor, problem.rest_points_mm)
 
 
 def friction_objects(problem: Problem) -> tuple[FrictionCone, SlidingDirection]:
