@@ -96,6 +96,42 @@ class SupportFit:
         return np.maximum(self.ci95_range_mN[:, 1] - mag, mag - self.ci95_range_mN[:, 0])
 
 
+FRICTION_DROP_SIGMA2 = 30.0
+"""How much lower (σ² units) the residual must be without the friction and sliding rules
+before the data are said to contradict them: a χ² with at most K·d ≤ 18 degrees of freedom
+exceeds it with probability below 1e-2 even at 18, far below for one force."""
+
+
+def friction_contradicted(Ar: np.ndarray, yr: np.ndarray, rss: float, sigma2: float,
+                          s_mm: np.ndarray, friction: FrictionCone,
+                          sliding: SlidingDirection) -> list[str]:
+    """A warning when the shape wants forces that the friction or sliding rule forbids.
+
+    A dead load pushing along the wire, or a coefficient set too low, leaves the
+    constrained fit on its bound with a residual far above the unconstrained one; the
+    forces and their intervals are then those of the bound, not of the data.
+
+    Parameters
+    ----------
+    Ar : ndarray, shape (n*d, K*d)
+        The support's design, nuisance projected out; ``yr`` (n*d,) the data (mm).
+    rss, sigma2 : the constrained fit's residual (mm²) and its variance (mm²).
+    s_mm : ndarray, shape (K,)
+        The contacts (mm), for the message.
+    """
+    x_free = np.linalg.lstsq(Ar, yr, rcond=None)[0]
+    r = yr - Ar @ x_free
+    drop = (rss - float(r @ r)) / max(sigma2, 1e-300)
+    if drop <= FRICTION_DROP_SIGMA2:
+        return []
+    where = ", ".join(f"{s:.1f}" for s in s_mm)
+    rules = [f"friction.coefficient {friction.mu:g}"] if friction.mu is not None else []
+    rules += [f"friction.sliding '{sliding.sliding}'"] if sliding.sliding != "unknown" else []
+    return [f"friction: the shape wants tangential forces at s = {where} mm that "
+            f"{' and '.join(rules)} forbid (the residual falls by {drop:.0f} σ² without "
+            "them): the forces sit on those bounds, and their intervals assume the bounds hold"]
+
+
 def normal_directions_2d(tangents: np.ndarray, sides: tuple[int, ...]) -> np.ndarray:
     """``±n`` with n = R(+90°) t, per contact, shape (K, 2)."""
     n = np.stack([-tangents[:, 1], tangents[:, 0]], 1)
@@ -342,6 +378,8 @@ def fit_support(
     n_rows = model.n * d
     n_active_dof = len(qp.x) + model.n_anchor_params
     sigma2 = rss / max(n_rows - n_active_dof, 1)
+    if friction.mu is not None or sliding.sliding != "unknown":
+        notes += friction_contradicted(Ar, yr, rss, sigma2, s_forces, friction, sliding)
     # Correlated residuals (smooth segmentation error, pixels) widen the intervals.
     sigma2_ci = sigma2 * correlation_factor(Ar, resid_vec, H, qp.x, model.n, d,
                                             float(np.median(np.diff(model.s))))

@@ -171,7 +171,8 @@ def test_the_fit_warning_quotes_the_numbers_of_its_reply(client, tmp_path, capsy
 def test_every_warning_names_a_field_and_is_one_sentence(client):
     bodies = [KNOWN, UNKNOWN, {**KNOWN, "solver": "osqp"},
               {**KNOWN, "contacts": {"known_positions_mm": [47.6]}}]
-    fields = ("centerline.", "instrument.", "contacts.", "friction.", "solver", "method",
+    fields = ("centerline.", "instrument.", "contacts.", "friction.", "friction:", "solver",
+              "method",
               "fit:", "forces:", "time_limit_ms", "anchor", "global:", "convex:", "paper:")
     for body in bodies:
         for w in client.post("/v1/estimate", json=body).json()["warnings"]:

@@ -123,3 +123,27 @@ def test_interval_matches_a_conic_solver_in_3d() -> None:
         checked += 1
         assert abs(lo - ends[0]) < 1e-5 and abs(hi - ends[1]) < 1e-5
     assert checked >= 20
+
+
+def test_a_force_the_friction_rule_forbids_is_said() -> None:
+    """A dead load pushing nearly along the wire breaks μ = 0.3: the fit sits on the cone
+    with a residual far above the free fit's, and says so; without a bound it does not."""
+    from rodforce.solver.methods.estimate import estimate
+    from rodforce.solver.problem import Contacts, Friction, Problem
+    from rodforce.solver.simulate import PointLoad, Rod, simulate
+
+    rod = Rod(length_mm=200.0, bending_stiffness_Nmm2=600.0, dim=2)
+    f = 400.0 * np.array([np.cos(np.deg2rad(20.0)), np.sin(np.deg2rad(20.0))])
+    sim = simulate(rod, [PointLoad(s_mm=30.0, kind="dead", force_mN=tuple(f))])
+    assert sim.converged
+    pts = sim.points_mm + np.random.default_rng(3).normal(0.0, 0.1, sim.points_mm.shape)
+
+    def warnings(mu):
+        res = estimate(Problem(points_mm=pts, stiffness_table=np.array([[0.0, 600.0]]),
+                               contacts=Contacts(known_positions_mm=(30.0,)),
+                               friction=Friction(mu, "unknown"), method="known"))
+        return [w for w in res.warnings if w.startswith("friction:")]
+
+    (said,) = warnings(0.3)
+    assert "s = 30.0 mm" in said and "friction.coefficient 0.3" in said
+    assert warnings(None) == []
