@@ -95,17 +95,19 @@ def estimate(problem: Problem) -> Result:
     load_methods()  # first call only: imports are not the frame's time
     t0 = time.perf_counter()
     problem.validate()
-    problem, model, order_used, source, notes, check = orient(problem)
-    notes += input_notes(problem, model)
+    o = orient(problem)
+    problem, model = o.problem, o.model
+    notes = o.notes + input_notes(problem, model)
     method, note = choose_method(problem, model)
     if method != "known" and problem.max_grid_candidates is not None:
         check_grid_size(problem, model.cl.length_mm)
-    result = solve_with_fallback(problem, model, method)
+    result = solve_with_fallback(problem, model, method,
+                                 first=o.known if method == "known" else None)
     if note:
         result.warnings.append(note)
-    result.warnings += notes + check(result) + output_notes(result)
+    result.warnings += notes + o.check(result) + output_notes(result)
     result.point_noise_mm = point_noise_mm(model)
-    result.point_order, result.point_order_source = order_used, source
+    result.point_order, result.point_order_source = o.point_order, o.source
     result.time_ms = (time.perf_counter() - t0) * 1e3
     return result
 
@@ -161,8 +163,12 @@ def failure_of(result: Result) -> str | None:
     return None
 
 
-def solve_with_fallback(problem: Problem, model: RodModel, method: str) -> Result:
+def solve_with_fallback(problem: Problem, model: RodModel, method: str,
+                        first: Result | None = None) -> Result:
     """Run ``method``; if it fails, the next attempt of :func:`fallback_chain`.
+
+    ``first``, when given, is the request's own attempt already made (``method`` run on
+    ``problem`` and ``model``); it is judged like any attempt instead of being run again.
 
     A failure is an exception other than :class:`~rodforce.errors.InputError`, or a
     result that :func:`failure_of` rejects. Bad input raised by the request's own method
@@ -185,7 +191,7 @@ def solve_with_fallback(problem: Problem, model: RodModel, method: str) -> Resul
                 limit - (time.perf_counter() - t0) * 1e3, FALLBACK_SHARE * limit)
             attempt = replace(problem, method=name, solver=solver, time_limit_ms=left)
         try:
-            result = METHODS[name](attempt, model)
+            result = first if i == 0 and first is not None else METHODS[name](attempt, model)
         except InputError as exc:
             if i == 0:
                 raise  # bad input: the caller must see the field named

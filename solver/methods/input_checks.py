@@ -9,7 +9,7 @@ bears). Each warning names the field to check.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -37,7 +37,35 @@ def _no_check(result: Result) -> list[str]:
     return []
 
 
-def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str], Callable]:
+@dataclass
+class Oriented:
+    """What :func:`orient` decided.
+
+    Attributes
+    ----------
+    problem : Problem
+        Tip-first points, ``order="tip_to_base"``.
+    model : RodModel
+        Its model (built once, shared by every attempt).
+    point_order : str
+        The order the input points were taken in; ``source``: ``"request"`` or ``"data"``.
+    notes : list of str
+        Warnings known before the solve; ``check(result)`` gives those known after it.
+    known : Result or None
+        The ``known`` fit of ``problem`` on ``model`` when deciding needed it (the solve
+        then reuses it instead of fitting again).
+    """
+
+    problem: Problem
+    model: RodModel
+    point_order: str
+    source: str
+    notes: list[str] = field(default_factory=list)
+    check: Callable[[Result], list[str]] = _no_check
+    known: Result | None = None
+
+
+def orient(problem: Problem) -> Oriented:
     """Put the points tip first, as ``problem.order`` says or, for ``auto``, as the data
     say; warn when an explicit order looks wrong.
 
@@ -47,10 +75,9 @@ def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str], Ca
     (:func:`rodforce.solver.model.orientation.end_curvature_chi2`) can tell, and often it
     cannot; then the first point is taken as the tip and a warning says so.
 
-    Returns the problem with tip-first points and ``order="tip_to_base"``, its model,
-    the order the input was taken in, ``"request"`` or ``"data"``, warnings, and a check
-    of the solved result (an explicit order with known positions is compared with the
-    other orientation after the solve, so that it costs one extra fit, not two).
+    An explicit order with known positions is compared with the other orientation after
+    the solve (:attr:`Oriented.check`), so that it costs one extra fit, not two; ``auto``
+    fits both and hands the chosen one's fit on (:attr:`Oriented.known`).
     """
     asked = problem.order
     taken = "base_to_tip" if asked == "base_to_tip" else "tip_to_base"
@@ -61,11 +88,13 @@ def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str], Ca
     flip = False
     note = None
     other_model = None
+    fits: dict[str, Result] = {}
     uses_positions = given.method in ("known", "auto") and bool(given.contacts.known_positions_mm)
     if uses_positions and "known" in METHODS:
         other = _reversed(given)
         other_model = build_model(other)
-        rms_other = METHODS["known"](other, other_model).rms_residual_mm
+        fits[other_name] = METHODS["known"](other, other_model)
+        rms_other = fits[other_name].rms_residual_mm
 
         def worse(rms_this: float) -> str | None:
             if rms_this > ORDER_RMS_RATIO * rms_other:
@@ -80,8 +109,9 @@ def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str], Ca
                     f"centerline.order: the points are read {taken.replace('_', ' ')} as "
                     f"requested, but {why}: check which end is the tip"]
 
-            return given, model, taken, "request", [], check
-        note = worse(METHODS["known"](given, model).rms_residual_mm)
+            return Oriented(given, model, taken, "request", check=check)
+        fits[taken] = METHODS["known"](given, model)
+        note = worse(fits[taken].rms_residual_mm)
         flip = note is not None
     elif given.rest_points_mm is None:  # a pre-shaped tip is curved at rest
         chi_first, chi_last = end_curvature_chi2(model.cl.raw_mm, model.cl.s_mm,
@@ -91,22 +121,22 @@ def orient(problem: Problem) -> tuple[Problem, RodModel, str, str, list[str], Ca
             note = ("the curvature vanishes at the last point, not the first, as it does at "
                     "a free tip")
         elif asked == "auto" and abs(chi_first - chi_last) < DECISIVE_CHI2:
-            return given, model, taken, "data", [UNDECIDED_ORDER], _no_check
+            return Oriented(given, model, taken, "data", [UNDECIDED_ORDER])
     elif asked == "auto":
-        return given, model, taken, "data", [UNDECIDED_ORDER], _no_check
+        return Oriented(given, model, taken, "data", [UNDECIDED_ORDER])
     if asked == "auto":
         if not flip:
-            return given, model, taken, "data", [], _no_check
+            return Oriented(given, model, taken, "data", known=fits.get(taken))
         flipped = _reversed(given)
-        return flipped, other_model or build_model(flipped), other_name, "data", [
+        return Oriented(flipped, other_model or build_model(flipped), other_name, "data", [
             f"centerline.order: the points were read {other_name.replace('_', ' ')} (last "
             f"point the tip): {note}; set centerline.order to say which end is the tip"
-        ], _no_check
+        ], known=fits.get(other_name))
     if note:
-        return given, model, taken, "request", [
+        return Oriented(given, model, taken, "request", [
             f"centerline.order: the points are read {taken.replace('_', ' ')} as requested, "
-            f"but {note}: check which end is the tip"], _no_check
-    return given, model, taken, "request", [], _no_check
+            f"but {note}: check which end is the tip"])
+    return Oriented(given, model, taken, "request")
 
 
 # -- plausibility --------------------------------------------------------------------
