@@ -1,4 +1,4 @@
-"""HTTP routes: ``/v1/*`` (estimate, batch, simulate, example) and the open ops routes."""
+"""HTTP routes: ``/v1/*`` (estimate, batch, sequence, simulate, example) and the open ops routes."""
 
 from __future__ import annotations
 
@@ -19,6 +19,8 @@ from rodforce.app.schemas import (
     SimulateRequest,
     SimulateResponse,
 )
+from rodforce.app.sequence_schemas import SequenceRequest, SequenceResponse
+from rodforce.app.sequences import run_sequence
 from rodforce.app.service import Service, all_finite
 from rodforce.errors import InputError
 
@@ -80,6 +82,28 @@ async def estimate_batch(body: BatchRequest, request: Request) -> dict:
     ok = sum(1 for it in items if it["ok"])
     return {"results": items, "succeeded": ok, "failed": n - ok,
             "time_ms": (time.perf_counter() - t0) * 1e3}
+
+
+@v1.post("/estimate/sequence", response_model=SequenceResponse, tags=["estimate"],
+         summary="Contact forces of a recorded sequence, tracked and pooled across frames")
+async def estimate_sequence(body: SequenceRequest, request: Request) -> dict:
+    """Frames of one instrument in time order. Contacts that persist share their evidence
+    across a window of ``tracking.window_frames`` frames (centred, or only earlier ones
+    with ``tracking.causal``), each force carries a ``track_id`` that stays with its
+    contact, and ``tracks`` lists them. A bad frame gets an error entry (fields prefixed
+    ``frames[i].``); the others are still solved, without it. The whole sequence runs on
+    one worker."""
+    svc, ctx = _svc(request), _ctx(request)
+    n = len(body.frames)
+    ctx["frames"] = n
+    if n > svc.settings.max_batch_frames:
+        raise errors.too_large("frames", n, "frames", svc.settings.max_batch_frames,
+                               "MAX_BATCH_FRAMES", "split the run into several sequences")
+    svc.require_ready()
+    reply, queue_ms = await svc.run("estimate/sequence", run_sequence, svc, body,
+                                    ctx.get("request_id"))
+    ctx.update(queue_ms=round(queue_ms, 2), solve_ms=round(reply["time_ms"], 2))
+    return reply
 
 
 @v1.post("/simulate", response_model=SimulateResponse, tags=["simulate"],

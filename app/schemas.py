@@ -314,6 +314,9 @@ class ForceOut(BaseModel):
     s_ci95_range_mm: list[float] | None = Field(
         None, description="95 % interval [lo, hi] of s_mm (mm) when the position was "
         "estimated (convex, paper, global); null for known positions")
+    track_id: int | None = Field(
+        None, description="Sequences: the contact's id, the same in every frame it is seen "
+        "in (null for single frames)")
 
 
 class FitOut(BaseModel):

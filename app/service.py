@@ -143,26 +143,31 @@ class Service:
                 raise ArithmeticError("the solution has non-finite values")
             body["warnings"] = list(body.get("warnings", [])) + warnings
             out.response, out.method = body, str(body["solver"]["method"])
-        except InputError as exc:  # bad input found by the solver
-            out.error = errors.from_input_error(exc, prefix)
-        except (ArithmeticError, RuntimeError, ValueError) as exc:
-            # The numerical problem of this frame could not be solved: the input's fault.
-            self.log.warning("solve failed", extra={"error": type(exc).__name__})
-            out.error = errors.invalid([{
-                "field": errors.join_field(prefix, "solver"),
-                "message": f"this frame could not be solved: {exc or type(exc).__name__}",
-                "type": "solve_failed",
-            }])
-        except Exception:  # a bug: log it with its traceback, reply 500
-            self.log.exception("internal error in a solve")
-            out.error = ApiError(500, "internal_error",
-                                 "internal error while solving; see the server log")
+        except Exception as exc:
+            out.error = self.error_of(exc, prefix)
         out.solve_ms = (time.perf_counter() - t0) * 1e3
         kind = "ok" if out.error is None else ("failed" if out.error.status >= 500 else "invalid")
         self.metrics.frames.labels("estimate", kind).inc()
         if out.error is None:
             self.metrics.solver_time.labels("estimate", out.method).observe(out.solve_ms / 1e3)
         return out
+
+    def error_of(self, exc: Exception, prefix: str = "") -> ApiError:
+        """The reply for a frame whose solve raised ``exc``: 422 naming the field for bad
+        input or a frame that could not be solved, 500 (logged with its traceback) for
+        anything else, a bug."""
+        if isinstance(exc, InputError):  # bad input found by the solver
+            return errors.from_input_error(exc, prefix)
+        if isinstance(exc, ArithmeticError | RuntimeError | ValueError):
+            # The numerical problem of this frame could not be solved: the input's fault.
+            self.log.warning("solve failed", extra={"error": type(exc).__name__})
+            return errors.invalid([{
+                "field": errors.join_field(prefix, "solver"),
+                "message": f"this frame could not be solved: {exc or type(exc).__name__}",
+                "type": "solve_failed",
+            }])
+        self.log.error("internal error in a solve", exc_info=exc)
+        return ApiError(500, "internal_error", "internal error while solving; see the server log")
 
     def _log_fallback(self, result) -> None:
         """A solver fallback (``rodforce.solver.methods.estimate.solve_with_fallback``) may hide a

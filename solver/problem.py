@@ -157,6 +157,8 @@ class Force:
     ci95_range_mN: tuple[float, float] | None = None  # the interval itself [lo, hi]
     # 95 % interval [lo, hi] of s_mm (mm) when the position was estimated, else None
     s_ci95_range_mm: tuple[float, float] | None = None
+    # Sequences: the contact this force belongs to, the same id in every frame it is seen
+    track_id: int | None = None
 
     @property
     def magnitude_mN(self) -> float:
@@ -170,7 +172,7 @@ class Force:
         def f(v) -> float:
             return _number(v, sc)
 
-        return {
+        out = {
             "s_mm": _number(self.s_mm),
             "position_mm": [_number(v) for v in self.position_mm],
             "force_mN": [f(v) for v in self.force_mN],
@@ -183,6 +185,9 @@ class Force:
             "s_ci95_range_mm": None if self.s_ci95_range_mm is None
             else [_number(v) for v in self.s_ci95_range_mm],
         }
+        if self.track_id is not None:
+            out["track_id"] = int(self.track_id)
+        return out
 
 
 SIGNIFICANT_DIGITS = 10

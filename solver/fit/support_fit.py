@@ -69,7 +69,8 @@ class SupportFit:
     s_ci95_range_mm: np.ndarray | None = None
 
     def with_estimated_positions(
-        self, model: RodModel, search: tuple[float, float] | None = None
+        self, model: RodModel, search: tuple[float, float] | None = None,
+        shift_prior: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> SupportFit:
         """The same fit with intervals that also profile out each contact's position,
         and an interval for each position (:mod:`rodforce.solver.uncertainty.positions`).
@@ -79,6 +80,10 @@ class SupportFit:
         intervals
         at the given positions. ``search`` (mm) is the range the positions were sought
         in (default: the whole instrument); the position intervals are clipped to it.
+        ``shift_prior = (information, offset_mm)``, each (K,), when given, is what other
+        data (the other frames of a sequence) say about each position: a quadratic
+        ``information · (δs − offset_mm)²`` (mm² of residual per mm² of shift) added to
+        the residual, as if those data were part of this fit.
         """
         if self.interval_inputs is None or len(self.s_mm) == 0:
             return self
@@ -86,6 +91,11 @@ class SupportFit:
         x = self.forces_mN.ravel()
         J = model.project(model.position_jacobian_s(self.lin, self.s_mm, self.forces_mN))
         H, g = position_augmented(Ar, yr, J)
+        if shift_prior is not None:
+            info, offset = (np.asarray(v, dtype=float) for v in shift_prior)
+            at = len(self.s_mm) * model.dim + np.arange(len(self.s_mm))
+            H[at, at] += info
+            g[at] += info * offset
         where = search if search is not None else (0.0, float(model.s[-1]))
         ranges, s_ranges = profiled_intervals(self.s_mm, H, g, x, sigma2, rows, where)
         return replace(self, ci95_range_mN=ranges, s_ci95_range_mm=s_ranges)

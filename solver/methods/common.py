@@ -98,17 +98,18 @@ def forces_from_fit(fit: SupportFit) -> list[Force]:
 
 
 def result_from_fit(fit: SupportFit, model: RodModel, method: str, t0: float,
-                    cs=None) -> Result:
+                    cs=None, shift_prior=None) -> Result:
     """Render a support fit as a :class:`Result` (time measured from ``t0``, perf_counter).
 
     Every method but ``known`` estimated the positions too, so its intervals profile
     them out and each position gets an interval of its own
     (:meth:`SupportFit.with_estimated_positions`, clipped to the search range of
-    ``cs``, a :class:`constraints.ConstraintSet`, when given).
+    ``cs``, a :class:`constraints.ConstraintSet`, when given; ``shift_prior`` is what
+    other frames say about the positions, see there).
     """
     if method != "known":
         search = None if cs is None else (cs.search_range.lo_mm, cs.search_range.hi_mm)
-        fit = fit.with_estimated_positions(model, search)
+        fit = fit.with_estimated_positions(model, search, shift_prior)
     res = fit.residuals_mm
     warnings = list(fit.warnings) + fit_quality_warnings(fit.sigma_mm, model)
     return Result(

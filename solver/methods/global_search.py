@@ -277,7 +277,7 @@ def estimate_global(problem: Problem, model: RodModel) -> Result:
     best = polished[K_best]
     tic = lap_ms(stage, "count", tic)
     if K_best == 0:
-        result = _no_force_result(model, t0)
+        result = no_force_result(model, t0)
     else:
         fit = fit_support(model, best.s_mm, cs.friction, cs.sliding, 1, best.lin,
                           intervals=False)
@@ -321,7 +321,7 @@ def estimate_global(problem: Problem, model: RodModel) -> Result:
     return result
 
 
-def _no_force_result(model: RodModel, t0: float) -> Result:
+def no_force_result(model: RodModel, t0: float) -> Result:
     """No contact: the fit is the anchor alone (``fit_support`` needs a force)."""
     lin = model.first_linearization()
     A = np.zeros((model.n * model.dim, 0))

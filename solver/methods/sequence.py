@@ -1,0 +1,437 @@
+"""Method ``sequence``: contacts that persist share their evidence across a window of frames.
+
+A frame ``t`` is solved with the frames of its window: the ``W`` frames centred on it
+(a recording, ``causal=False``) or the last ``W`` ending at it (``causal=True``, a live
+stream). With each frame reduced on one candidate grid
+(:mod:`rodforce.solver.methods.sequence_frames`, costs ``c_f`` in units of that frame's
+σ²), the window's evidence for K forces is the least window cost over drift-bounded
+paths of grid supports (:func:`rodforce.solver.search.window.best_path`, exact for
+K ≤ 2; the third force is the best path given the pair's), each force present only in
+the contiguous frames where it pays for itself (:func:`~rodforce.solver.search.window.best_span`):
+
+    score_K = Σ_f c_f(active support of f) + Σ_k [τ + κ · |span_k|]
+
+τ is the single-frame count penalty (the price of a position chosen along the grid,
+once per contact, not per frame), κ = χ²_d(0.9) the price of a force's d magnitudes in
+each frame it is present in. The count of frame ``t`` is that of the least score, its
+forces those whose span contains ``t``. A contact then gets its position from the whole
+span: each frame of the span polishes its support off the grid (re-linearized, as
+``global`` does) and a straight-line trajectory ``s(f) = a + b (f − t)``, ``|b|`` at most
+the drift bound, is fitted to those positions weighted by their Fisher information; the
+forces of frame ``t`` are its own constrained fit at ``a``, and their 95 % intervals
+profile the position out with the other frames' information on it added (a prior
+centred on the trajectory fitted without frame ``t``): the intervals are the pooled
+data's.
+
+What is proven (``solver.certificate``): the window paths of up to two forces are the
+exact optimum over grid supports with the drift bound (friction relaxed, as the
+single-frame search's bound does); a third force is the best given the pair's path; the
+spans are exact given the paths. Magnitudes are per frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from rodforce.errors import InputError
+from rodforce.solver.fit.support_fit import fit_support
+from rodforce.solver.methods.common import point_noise_mm, result_from_fit
+from rodforce.solver.methods.global_search import no_force_result
+from rodforce.solver.methods.input_checks import output_notes
+from rodforce.solver.methods.sequence_frames import FrameData, prepare_frame, shift_information
+from rodforce.solver.methods.tracks import TrackLinker
+from rodforce.solver.model.grid import grid_for_problem
+from rodforce.solver.problem import Result
+from rodforce.solver.search.window import best_path, best_span
+
+__all__ = ["MAX_WINDOW_FRAMES", "CommonGrid", "SequenceState", "Tracking", "WindowChoice", "decide",
+           "SequenceSession", "estimate_sequence", "pooled",
+           "solve_sequence"]
+
+MAX_WINDOW_FRAMES = 64
+MAX_POOLED_FORCES = 3
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """How frames share evidence.
+
+    Attributes
+    ----------
+    window_frames : int
+        Frames in a window (1: every frame alone).
+    causal : bool
+        Only the current and earlier frames (a live stream) instead of a centred window.
+    max_drift_mm_per_frame : float
+        How far a contact may move along the wire between consecutive frames (mm).
+    """
+
+    window_frames: int = 8
+    causal: bool = False
+    max_drift_mm_per_frame: float = 2.0
+
+    def validate(self) -> None:
+        w = self.window_frames
+        if isinstance(w, bool) or int(w) != w or not 1 <= w <= MAX_WINDOW_FRAMES:
+            raise InputError("tracking.window_frames",
+                             f"must be an integer from 1 to {MAX_WINDOW_FRAMES}, got {w!r}")
+        v = self.max_drift_mm_per_frame
+        if not (math.isfinite(v) and 0 <= v <= 50):
+            raise InputError("tracking.max_drift_mm_per_frame",
+                             f"must be a number from 0 to 50 mm, got {v!r}")
+
+
+@dataclass
+class WindowChoice:
+    """The window's decision for its target frame.
+
+    ``support`` (K,) grid indices of the forces present at the target; ``spans`` per
+    present force the window positions of its span and its grid index in each of them.
+    """
+
+    support: tuple[int, ...]
+    spans: list[list[tuple[int, int]]]
+    scores: dict[int, float]
+    count: int
+
+
+def _reach(frames: list[FrameData], drift_mm: float) -> list[int]:
+    step = float(np.median(np.diff(frames[0].grid))) if len(frames[0].grid) > 1 else 1.0
+    return [int(math.ceil((b.index - a.index) * drift_mm / step - 1e-9))
+            for a, b in zip(frames[:-1], frames[1:], strict=True)]
+
+
+def decide(frames: list[FrameData], target: int, drift_mm: float) -> WindowChoice:
+    """Count and support of ``frames[target]`` from its window ``frames`` (time order)."""
+    fd_t = frames[target]
+    sizes = [K for K in fd_t.cs.count.sizes() if K <= MAX_POOLED_FORCES]
+    reach = _reach(frames, drift_mm)
+    kappa = float(chi2.isf(0.1, fd_t.gs.dim))
+    tau = fd_t.tau
+    W = len(frames)
+    scores: dict[int, float] = {}
+    best: tuple[float, tuple, list] | None = None
+    pair = best_path([f.costs[2] for f in frames], reach) if max(sizes) >= 2 else None
+    for K in sizes:
+        if K == 0:
+            path = np.zeros((W, 0), dtype=np.int64)
+            full = np.array([float(f.costs[0]) for f in frames])
+        elif K <= 2:
+            p = pair if K == 2 else best_path([f.costs[1] for f in frames], reach)
+            path, full = p.supports, p.frame_costs
+        else:
+            third = [f.third_costs(*pair.supports[n]) for n, f in enumerate(frames)]
+            p3 = best_path(third, reach)
+            path = np.sort(np.hstack([pair.supports, p3.supports]), axis=1)
+            full = p3.frame_costs
+        active = np.ones((W, K), dtype=bool)
+        penalty = 0.0
+        for k in range(K):
+            gain = np.array([_without(frames[n], path[n], k) - full[n] for n in range(W)])
+            a, b, _ = best_span(gain, kappa)
+            active[:, k] = False
+            if a >= 0:
+                active[a:b + 1, k] = True
+                penalty += tau + kappa * (b - a + 1)
+        total = penalty + sum(_cost(frames[n], path[n][active[n]], full[n], K)
+                              for n in range(W))
+        # A count whose forces are not all present somewhere is a smaller count.
+        if K and not active.any(axis=0).all():
+            continue
+        if K < fd_t.cs.count.k_min or K > 0 and active[target].sum() < fd_t.cs.count.k_min:
+            continue
+        scores[K] = total
+        if best is None or total < best[0]:
+            best = (total, path, active)
+    if best is None:  # min_forces forbids every count the spans allow: take the largest
+        K = max(sizes)
+        path = np.zeros((W, 0), dtype=np.int64) if K == 0 else (
+            pair.supports if K == 2 else best_path([f.costs[1] for f in frames], reach).supports)
+        best = (np.inf, path, np.ones((W, path.shape[1]), dtype=bool))
+    _, path, active = best
+    present = [k for k in range(path.shape[1]) if active[target, k]]
+    spans = [[(n, int(path[n, k])) for n in range(W) if active[n, k]] for k in present]
+    return WindowChoice(tuple(int(path[target, k]) for k in present), spans, scores,
+                        len(present))
+
+
+def _cost(fd: FrameData, support: np.ndarray, full: float, K: int) -> float:
+    """``c_f`` of a sub-support of a frame's path support (``full``: the whole one's)."""
+    if len(support) == K:
+        return float(full)
+    return fd.support_cost(tuple(int(i) for i in support))
+
+
+def _without(fd: FrameData, support: np.ndarray, k: int) -> float:
+    return fd.support_cost(tuple(int(i) for j, i in enumerate(support) if j != k))
+
+
+def _trajectory(frames_f: np.ndarray, s: np.ndarray, w: np.ndarray, t: int,
+                drift: float) -> tuple[float, float]:
+    """Weighted straight-line fit ``s = a + b (f − t)``, ``|b| ≤ drift``: ``(a, var a)``."""
+    x = frames_f - t
+    if len(s) == 0 or np.sum(w) <= 0:
+        return np.nan, np.inf
+    if len(s) < 3 or np.sum(w * x**2) <= 0:
+        a = float(np.sum(w * s) / np.sum(w))
+        return a, 1.0 / float(np.sum(w))
+    P = np.array([[np.sum(w), np.sum(w * x)], [np.sum(w * x), np.sum(w * x**2)]])
+    a, b = np.linalg.solve(P, [np.sum(w * s), np.sum(w * x * s)])
+    var = float(np.linalg.inv(P)[0, 0])
+    if abs(b) > drift:  # the bound is active: the slope is known, the intercept free
+        b = math.copysign(drift, b)
+        a = float(np.sum(w * (s - b * x)) / np.sum(w))
+        var = 1.0 / float(np.sum(w))
+    return float(a), var
+
+
+def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
+                 tracking: Tracking, t0: float) -> Result:
+    """The result of ``frames[target]`` from its window's choice."""
+    fd = frames[target]
+    cs, model = fd.cs, fd.model
+    if choice.count == 0:
+        result = no_force_result(model, t0)
+    else:
+        s_hat, prior_info, prior_off = [], [], []
+        for span in choice.spans:
+            fr, s, w = [], [], []
+            for n, idx in span:
+                other = frames[n]
+                sup = _span_support(choice, frames, n, span)
+                pol, fit = other.polished(sup)
+                k = sup.index(idx)
+                s_k = float(pol.s_mm[k])
+                if abs(s_k - other.grid[idx]) > 3.0 * tracking.max_drift_mm_per_frame + 2.0:
+                    s_k = float(other.grid[idx])  # polish ran off to another minimum
+                fr.append(other.index)
+                s.append(s_k)
+                w.append(float(shift_information(fit, other.model)[k]))
+            fr_a, s_a, w_a = np.array(fr), np.array(s), np.array(w)
+            a, _ = _trajectory(fr_a, s_a, w_a, fd.index, tracking.max_drift_mm_per_frame)
+            rest = fr_a != fd.index
+            a_ex, var_ex = _trajectory(fr_a[rest], s_a[rest], w_a[rest], fd.index,
+                                       tracking.max_drift_mm_per_frame)
+            s_hat.append(a)
+            prior_info.append(0.0 if not np.isfinite(var_ex) else 1.0 / var_ex)
+            prior_off.append(0.0 if not np.isfinite(a_ex) else a_ex - a)
+        order = np.argsort(s_hat)
+        s_hat = np.clip(np.array(s_hat)[order], cs.search_range.lo_mm, cs.search_range.hi_mm)
+        pol, _ = fd.polished(choice.support)
+        fit = fit_support(model, s_hat, cs.friction, cs.sliding, 25, pol.lin, intervals=False)
+        sigma2 = fit.interval_inputs[3]
+        prior = (np.array(prior_info)[order] * sigma2, np.array(prior_off)[order])
+        result = result_from_fit(fit, model, "sequence", t0, cs, shift_prior=prior)
+        result.constraint_violation = cs.violations(fit.s_mm, fit.forces_mN, fit.tangents)
+    result.method = "sequence"
+    result.backend = "window-search"
+    result.certificate = {
+        "objective": "window cost: sum over the window's frames of the residual (σ² units) "
+                     "of drift-bounded grid supports, friction relaxed, plus τ per contact "
+                     "and κ per frame a contact is present",
+        "proven": "exact for up to two forces (dynamic programme over grid paths); a third "
+                  "force is the best given the pair's path; spans exact given the paths",
+        "window_frames": [frames[0].index, frames[-1].index],
+        "causal": tracking.causal,
+        "score_by_count": {str(k): float(v) for k, v in choice.scores.items()},
+        "count_penalty": fd.tau,
+        "frames_pooled_by_force": [len(sp) for sp in choice.spans],
+        "grid_candidates": len(fd.grid),
+    }
+    result.warnings += fd.notes + fd.oriented.check(result) + output_notes(result)
+    result.point_noise_mm = point_noise_mm(model)
+    result.point_order, result.point_order_source = fd.oriented.point_order, \
+        fd.oriented.source
+    return result
+
+
+def _span_support(choice: WindowChoice, frames, n: int, span) -> tuple[int, ...]:
+    """The support present in window frame ``n`` among the target's forces."""
+    sup = []
+    for sp in choice.spans:
+        for m, idx in sp:
+            if m == n:
+                sup.append(idx)
+    return tuple(sorted(sup))
+
+
+class CommonGrid:
+    """The candidate grid of a sequence: the first frame's (every frame is solved on it)."""
+
+    def __init__(self) -> None:
+        self.grid: np.ndarray | None = None
+
+    def __call__(self, problem) -> np.ndarray:
+        if self.grid is None:
+            self.grid = grid_for_problem(problem)
+        return self.grid
+
+
+@dataclass
+class SequenceState:
+    """A causal sequence, frame by frame (a live stream): the last frames and the tracks.
+
+    ``push(index, problem)`` solves the frame at sequence position ``index`` from it and
+    the window's earlier frames and returns its result with track ids.
+    """
+
+    tracking: Tracking
+    grid_for: Callable = field(default_factory=CommonGrid)
+    window: list[FrameData] = field(default_factory=list)
+    linker: TrackLinker | None = None
+
+    def __post_init__(self) -> None:
+        self.linker = TrackLinker(self.tracking.max_drift_mm_per_frame)
+
+    def push(self, index: int, problem) -> Result:
+        t0 = time.perf_counter()
+        fd = prepare_frame(index, problem, self.grid_for(problem))
+        self.window = (self.window + [fd])[-self.tracking.window_frames:]
+        frames = [f for f in self.window if len(f.grid) == len(fd.grid)
+                  and np.array_equal(f.grid, fd.grid)]
+        choice = decide(frames, len(frames) - 1, self.tracking.max_drift_mm_per_frame)
+        result = finish_frame(frames, len(frames) - 1, choice, self.tracking, t0)
+        assign_tracks(self.linker, index, result)
+        return result
+
+
+def assign_tracks(linker: TrackLinker, index: int, result: Result) -> None:
+    """Give the result's forces their track ids (in place)."""
+    s = np.array([f.s_mm for f in result.forces])
+    side = np.array([np.sign(f.normal_mN) if len(f.force_mN) == 2 else 0.0
+                     for f in result.forces])
+    mag = np.array([f.magnitude_mN for f in result.forces])
+    for f, tid in zip(result.forces, linker.link(index, s, side, mag), strict=True):
+        f.track_id = tid
+
+
+def solve_sequence(problems: Iterable, tracking: Tracking, grid_for: Callable | None = None
+                   ) -> tuple[list[Result | Exception], TrackLinker]:
+    """Solve a recorded sequence; one result (or the exception of a bad frame) per frame.
+
+    ``problems`` yields each frame's :class:`~rodforce.solver.problem.Problem` (or an
+    exception for a frame that could not be read); ``grid_for(problem)`` gives the
+    common candidate grid (M,) mm.
+    """
+    tracking.validate()
+    grid_for = grid_for or CommonGrid()
+    items = list(problems)
+    if tracking.causal:
+        state = SequenceState(tracking, grid_for)
+        out: list[Result | Exception] = []
+        for i, p in enumerate(items):
+            out.append(p if isinstance(p, Exception) else _guard(state.push, i, p))
+        return out, state.linker
+    prepared: dict[int, FrameData | Exception] = {}
+    for i, p in enumerate(items):
+        prepared[i] = p if isinstance(p, Exception) else _guard(
+            lambda i_, p_: prepare_frame(i_, p_, grid_for(p_)), i, p)
+    good = [i for i in range(len(items)) if isinstance(prepared[i], FrameData)]
+    half = tracking.window_frames // 2
+    linker = TrackLinker(tracking.max_drift_mm_per_frame)
+    out = []
+    for i in range(len(items)):
+        fd = prepared[i]
+        if not isinstance(fd, FrameData):
+            out.append(fd)
+            continue
+        t0 = time.perf_counter()
+        pos = good.index(i)
+        lo = max(0, min(pos - half, len(good) - tracking.window_frames))
+        ids = good[lo:lo + tracking.window_frames]
+        frames = [prepared[j] for j in ids if np.array_equal(prepared[j].grid, fd.grid)]
+        target = frames.index(fd)
+
+        def run(frames=frames, target=target, t0=t0) -> Result:
+            choice = decide(frames, target, tracking.max_drift_mm_per_frame)
+            return finish_frame(frames, target, choice, tracking, t0)
+
+        res = _guard(lambda _i, _p: run(), i, None)
+        if isinstance(res, Result):
+            res.time_ms += fd.prep_ms
+            assign_tracks(linker, i, res)
+        out.append(res)
+    return out, linker
+
+
+def _guard(fn, i, p):
+    """Run a frame's step; bad input or a failed solve becomes that frame's entry."""
+    try:
+        return fn(i, p)
+    except (InputError, ArithmeticError, RuntimeError, ValueError) as exc:
+        return exc
+
+
+def pooled(problem) -> bool:
+    """Whether a sequence of frames like ``problem`` is solved by the pooled search
+    (``auto`` or ``global`` with unknown positions and at most three forces); the other
+    methods solve each frame alone and only number the tracks."""
+    mf = problem.contacts.max_forces
+    return (problem.method in ("auto", "global") and not problem.contacts.known_positions_mm
+            and (mf is None or mf <= MAX_POOLED_FORCES)
+            and (problem.solver or "").lower() != "scip")
+
+
+class SequenceSession:
+    """A causal sequence frame by frame: what ``causal: true`` and ``/v1/stream`` run.
+
+    The first good frame decides the mode (:func:`pooled`): the pooled window search
+    (:class:`SequenceState`), or ``estimate_fn`` (default
+    :func:`rodforce.solver.methods.estimate.estimate`) on each frame alone with track ids
+    (a method other than ``auto``/``global``, known positions, more than three forces,
+    or ``solver: scip``).
+    """
+
+    def __init__(self, tracking: Tracking, estimate_fn: Callable | None = None) -> None:
+        tracking.validate()
+        self.tracking = tracking
+        self.estimate_fn = estimate_fn
+        self.state: SequenceState | None = None
+        self.linker = TrackLinker(tracking.max_drift_mm_per_frame)
+        self.pooled: bool | None = None
+
+    def push(self, index: int, problem) -> Result | Exception:
+        """The result of the frame at sequence position ``index`` (or its exception)."""
+        if isinstance(problem, Exception):
+            return problem
+        if self.pooled is None:
+            self.pooled = pooled(problem)
+            if self.pooled:
+                self.state = SequenceState(self.tracking)
+                self.linker = self.state.linker
+        if self.pooled:
+            return _guard(self.state.push, index, problem)
+        return _guard(self._alone, index, problem)
+
+    def _alone(self, index: int, problem) -> Result:
+        fn = self.estimate_fn
+        if fn is None:
+            from rodforce.solver.methods.estimate import estimate as fn
+        res = fn(problem)
+        if problem.contacts.known_positions_mm:  # the given positions are the tracks
+            for k, f in enumerate(sorted(res.forces, key=lambda f: f.s_mm)):
+                f.track_id = k + 1
+        else:
+            assign_tracks(self.linker, index, res)
+        res.warnings.append(f"tracking: method {res.method!r} solves each frame alone; "
+                            "only 'auto' and 'global' pool the frames' evidence")
+        return res
+
+
+def estimate_sequence(problems: list, tracking: Tracking, estimate_fn: Callable | None = None
+                      ) -> tuple[list[Result | Exception], TrackLinker]:
+    """A recorded sequence's results, one per frame (a bad frame's exception in its place),
+    and the tracks: the centred-window pooled search (:func:`solve_sequence`) unless
+    ``tracking.causal`` or the frames are not pooled, else :class:`SequenceSession`."""
+    tracking.validate()
+    first = next((p for p in problems if not isinstance(p, Exception)), None)
+    if first is not None and pooled(first) and not tracking.causal:
+        return solve_sequence(problems, tracking)
+    session = SequenceSession(tracking, estimate_fn)
+    return [session.push(i, p) for i, p in enumerate(problems)], session.linker

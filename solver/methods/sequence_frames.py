@@ -1,0 +1,245 @@
+"""What the sequence method keeps of each frame: its model, grid costs and fits.
+
+Each frame is checked and oriented as a single frame is
+(:func:`rodforce.solver.methods.input_checks.orient`), then reduced on the sequence's
+common candidate grid ``s_j`` (M,) to the unconstrained residual of every support of up
+to two grid forces (:func:`rodforce.solver.search.bounds.enumerate_unconstrained`), in
+units of the frame's noise variance:
+
+    c_f(S) = rss_f(S) / σ_f²,   σ_f² = max(σ_points², rss_f(best pair) / (n·d − 2(d+1)), floor²)
+
+(the larger of the model-free noise and the residual variance of the largest model, as
+the single-frame count rule takes it, so that model misfit does not become forces).
+Costs of three forces are computed for a given pair only (:meth:`FrameData.third_costs`).
+Polished supports and their fits are cached per frame, since overlapping windows ask
+for the same ones.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rodforce.constraints import ConstraintSet
+from rodforce.solver.fit.support_fit import SupportFit, fit_support
+from rodforce.solver.methods.common import point_noise_mm
+from rodforce.solver.methods.estimate import check_grid_size
+from rodforce.solver.methods.global_search import grid_count_tau
+from rodforce.solver.methods.input_checks import Oriented, input_notes, orient
+from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
+from rodforce.solver.model.design import build_grid_system
+from rodforce.solver.model.grid import GridSystem
+from rodforce.solver.model.rod import RodModel
+from rodforce.solver.problem import Problem
+from rodforce.solver.search.bounds import enumerate_unconstrained
+from rodforce.solver.search.polish import Polished, polish
+
+__all__ = ["REUSE_CELLS", "FrameData", "prepare_frame", "shift_information"]
+
+REUSE_CELLS = 2
+
+
+@dataclass
+class FrameData:
+    """One frame of a sequence, reduced on the common grid.
+
+    Attributes
+    ----------
+    index : int
+        Position in the sequence (0-based).
+    problem : Problem
+        The frame's problem, oriented tip → base.
+    model : RodModel
+    oriented : Oriented
+        The orientation record (its checks run on the frame's result).
+    notes : list of str
+        Input warnings of this frame.
+    cs : ConstraintSet
+    gs : NormalSystem
+        Reduced system on the common grid (first linearization), normal parts only.
+    s2_mm2 : float
+        σ_f² (mm²) the costs are divided by.
+    costs : {0: float array (), 1: (M,), 2: (M, M)}
+        ``c_f`` of every support (σ² units; ``inf`` where the spacing or the frame's
+        search range forbids it).
+    tau : float
+        The single-frame count penalty on this grid (σ² units).
+    prep_ms : float
+        Time spent preparing it (ms).
+    """
+
+    index: int
+    problem: Problem
+    model: RodModel
+    oriented: Oriented
+    notes: list[str]
+    cs: ConstraintSet
+    gs: NormalSystem
+    s2_mm2: float
+    costs: dict[int, np.ndarray]
+    tau: float
+    prep_ms: float
+    _fits: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def grid(self) -> np.ndarray:
+        return self.gs.s_mm
+
+    def support_cost(self, support) -> float:
+        """``c_f`` of a support of 0–2 grid indices (increasing)."""
+        return float(self.costs[len(support)][tuple(support)])
+
+    def third_costs(self, i: int, j: int) -> np.ndarray:
+        """``c_f({i, j, k})`` for every candidate k (M,); ``inf`` where k is closer than
+        the spacing to i or j or outside the frame's search range."""
+        gs, d = self.gs, self.gs.dim
+        M = len(gs.s_mm)
+        k = np.arange(M)
+        ok = self._allowed() & (np.abs(gs.s_mm - gs.s_mm[i]) >= self._gap()) & \
+            (np.abs(gs.s_mm - gs.s_mm[j]) >= self._gap())
+        out = np.full(M, np.inf)
+        if not ok.any():
+            return out
+        kk = k[ok]
+        blocks = np.concatenate([np.broadcast_to(np.r_[i * d:(i + 1) * d, j * d:(j + 1) * d],
+                                                 (len(kk), 2 * d)),
+                                 kk[:, None] * d + np.arange(d)], axis=1)
+        Hs = gs.H[blocks[:, :, None], blocks[:, None, :]]
+        gsub = gs.g[blocks]
+        ridge = 1e-12 * np.trace(Hs, axis1=1, axis2=2)[:, None, None] * np.eye(3 * d)
+        try:
+            x = np.linalg.solve(Hs + ridge, gsub[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return out
+        out[ok] = np.maximum(gs.yy - np.sum(gsub * x, axis=1), 0.0) / self.s2_mm2
+        return out
+
+    def _gap(self) -> float:
+        return self.cs.spacing.min_spacing_mm - 1e-9
+
+    def _allowed(self) -> np.ndarray:
+        s = self.gs.s_mm
+        rng = self.cs.search_range
+        return (s >= rng.lo_mm - 1e-9) & (s <= rng.hi_mm + 1e-9)
+
+    def polished(self, support: tuple[int, ...]) -> tuple[Polished, SupportFit | None]:
+        """The support (grid indices) polished off the grid, and the constrained fit at
+        the polished positions (None without forces); cached. A support within
+        :data:`REUSE_CELLS` grid cells of one polished already, force by force, reuses it:
+        both polish to the same local optimum, and overlapping windows' paths differ by
+        a cell or two."""
+        for key in self._fits:
+            if len(key) == len(support) and (not support or max(
+                    abs(a - b) for a, b in zip(key, support, strict=True)) <= REUSE_CELLS):
+                return self._fits[key]
+        if support not in self._fits:
+            step = float(np.median(np.diff(self.grid))) if len(self.grid) > 1 else 1.0
+            pol = polish(self.model, self.grid[list(support)], self.cs, step_mm=step)
+            fit = None
+            if len(support):
+                fit = fit_support(self.model, pol.s_mm, self.cs.friction, self.cs.sliding, 5,
+                                  pol.lin, intervals=False)
+            self._fits[support] = (pol, fit)
+        return self._fits[support]
+
+
+def shift_information(fit: SupportFit, model: RodModel) -> np.ndarray:
+    """Fisher information (1/mm²) of each contact's position in one frame, the forces
+    and the other positions profiled out: ``1 / (σ² [(XᵀX)⁻¹]_kk)``, ``X = [A, ∂p/∂s]``."""
+    Ar, _, _, sigma2 = fit.interval_inputs
+    K = len(fit.s_mm)
+    J = model.project(model.position_jacobian_s(fit.lin, fit.s_mm, fit.forces_mN))
+    X = np.hstack([Ar, J])
+    try:
+        cov = np.linalg.inv(X.T @ X)
+    except np.linalg.LinAlgError:
+        return np.zeros(K)
+    diag = np.diag(cov)[Ar.shape[1]:]
+    return np.where(diag > 0, 1.0 / (np.maximum(diag, 1e-300) * sigma2), 0.0)
+
+
+@dataclass
+class NormalSystem:
+    """The grid system with each force's tangential part left out (friction, at most
+    μ ≈ 0.3 of the normal part, is fitted after the search): ``H`` (M·q, M·q), ``g``
+    (M·q,), q = d − 1 normal components per candidate. Without it, a tangential force
+    near the tip (which moves nothing) or pairs of tangential forces that mimic the
+    anchor make the unconstrained residuals meaningless."""
+
+    s_mm: np.ndarray
+    dim: int
+    H: np.ndarray
+    g: np.ndarray
+    yy: float
+
+
+def normal_system(gs: GridSystem) -> NormalSystem:
+    """Reduce ``gs`` to the normal components of each candidate's force."""
+    M, d = len(gs.s_mm), gs.dim
+    t = gs.tangents
+    if d == 2:
+        N = np.stack([-t[:, 1], t[:, 0]], axis=1)[:, :, None]  # (M, 2, 1)
+    else:
+        helper = np.where(np.abs(t[:, [0]]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        n1 = np.cross(t, helper)
+        n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
+        N = np.stack([n1, np.cross(t, n1)], axis=2)  # (M, 3, 2)
+    q = d - 1
+    H4 = gs.H.reshape(M, d, M, d)
+    Hn = np.einsum("iap,iajb,jbq->ipjq", N, H4, N).reshape(M * q, M * q)
+    gn = np.einsum("iap,ia->ip", N, gs.g.reshape(M, d)).ravel()
+    return NormalSystem(gs.s_mm, q, Hn, gn, gs.yy)
+
+
+def _exact(gs: NormalSystem, supports: np.ndarray, rss: np.ndarray) -> np.ndarray:
+    """``rss`` with the supports the batched enumeration left without a value (an
+    ill-conditioned block, e.g. a force at the very tip, whose tangential part moves
+    nothing) solved by least squares (pseudo-inverse), batched."""
+    rss = np.array(rss, dtype=float)
+    bad = np.flatnonzero(~np.isfinite(rss))
+    if len(bad) == 0:
+        return rss
+    d = gs.dim
+    idx = (supports[bad][:, :, None] * d + np.arange(d)).reshape(len(bad), -1)
+    Hs = gs.H[idx[:, :, None], idx[:, None, :]]
+    gsub = gs.g[idx]
+    x = np.einsum("nab,nb->na", np.linalg.pinv(Hs, rcond=1e-10, hermitian=True), gsub)
+    rss[bad] = np.maximum(gs.yy - np.sum(gsub * x, axis=1), 0.0)
+    return rss
+
+
+def prepare_frame(index: int, problem: Problem, grid: np.ndarray) -> FrameData:
+    """Check, orient and reduce one frame on the common ``grid`` (M,) mm.
+
+    Raises :class:`rodforce.errors.InputError` on bad input, as a single frame would.
+    """
+    t0 = time.perf_counter()
+    problem.validate()
+    o = orient(problem)
+    problem, model = o.problem, o.model
+    notes = o.notes + input_notes(problem, model)
+    if problem.max_grid_candidates is not None:
+        check_grid_size(problem, model.cl.length_mm)
+    cs = ConstraintSet.from_problem(problem, model.cl.length_mm)
+    gs = build_grid_system(model, grid)
+    d, M = model.dim, len(grid)
+    ns = normal_system(gs)
+    en = enumerate_unconstrained(ns.H, ns.g, ns.yy, grid, ns.dim, (0, 1, 2),
+                                 cs.spacing.min_spacing_mm)
+    rng = cs.search_range
+    allowed = (grid >= rng.lo_mm - 1e-9) & (grid <= rng.hi_mm + 1e-9)
+    c1 = np.where(allowed, _exact(ns, en[1].supports, en[1].rss), np.inf)
+    c2 = np.full((M, M), np.inf)
+    i, j = en[2].supports.T
+    c2[i, j] = _exact(ns, en[2].supports, en[2].rss)
+    c2[~allowed, :] = np.inf
+    c2[:, ~allowed] = np.inf
+    best_pair = float(np.min(c2)) if np.isfinite(c2).any() else float(np.min(c1))
+    rows = model.n * d - model.n_anchor_params
+    s2 = max(point_noise_mm(model) ** 2, SIGMA_FLOOR_MM**2,
+             best_pair / max(rows - 2 * (d + 1), 1))
+    costs = {0: np.array(gs.yy / s2), 1: c1 / s2, 2: c2 / s2}
+    return FrameData(index, problem, model, o, notes, cs, ns, s2, costs,
+                     grid_count_tau(gs, cs), (time.perf_counter() - t0) * 1e3)

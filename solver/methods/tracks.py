@@ -1,0 +1,92 @@
+"""Track ids: the same contact keeps its id from frame to frame.
+
+Online, frame by frame (so a recording and a live stream number their tracks alike): the
+forces of a new frame are matched to the tracks seen in the last :data:`MEMORY_FRAMES`
+frames by least total distance along the wire (Hungarian assignment,
+``scipy.optimize.linear_sum_assignment``), a pair being allowed only when the position
+moved by at most ``max_drift_mm_per_frame`` per frame since the track was last seen plus
+:data:`GATE_SLACK_MM`, and, in 2D, when both push to the same side. A force matched to no
+track starts a new one; a track unseen for longer than the memory ends.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+__all__ = ["GATE_SLACK_MM", "MEMORY_FRAMES", "Track", "TrackLinker"]
+
+GATE_SLACK_MM = 3.0
+"""Beyond the drift bound, what a position estimate may move by between frames (the
+position intervals of weak forces are several mm wide)."""
+MEMORY_FRAMES = 3
+"""A track unseen for more frames than this ends; a contact seen again later is new."""
+
+
+@dataclass
+class Track:
+    """One contact over the frames it was seen in (indices into the sequence)."""
+
+    track_id: int
+    frames: list[int] = field(default_factory=list)
+    s_mm: list[float] = field(default_factory=list)
+    side: list[float] = field(default_factory=list)  # 2D: sign of the normal part
+    magnitude_mN: list[float] = field(default_factory=list)
+
+    @property
+    def last_frame(self) -> int:
+        return self.frames[-1]
+
+
+class TrackLinker:
+    """Assigns track ids frame by frame.
+
+    Parameters
+    ----------
+    max_drift_mm_per_frame : float
+        How far (mm) a contact may move along the wire between consecutive frames.
+    """
+
+    def __init__(self, max_drift_mm_per_frame: float) -> None:
+        self.drift = float(max_drift_mm_per_frame)
+        self.tracks: list[Track] = []
+        self._next = 1
+
+    def link(self, frame: int, s_mm: np.ndarray, side: np.ndarray,
+             magnitude_mN: np.ndarray) -> list[int]:
+        """Track ids (K,) for the forces of frame ``frame`` at arclengths ``s_mm`` (K,),
+        pushing to ``side`` (K,) (2D: sign of the normal part; 0 in 3D)."""
+        s_mm = np.asarray(s_mm, dtype=float)
+        live = [t for t in self.tracks if frame - t.last_frame <= MEMORY_FRAMES
+                and t.last_frame < frame]
+        ids = [0] * len(s_mm)
+        if live and len(s_mm):
+            cost = np.full((len(s_mm), len(live)), np.inf)
+            for j, t in enumerate(live):
+                gate = self.drift * (frame - t.last_frame) + GATE_SLACK_MM
+                dist = np.abs(s_mm - t.s_mm[-1])
+                same_side = (side * t.side[-1]) >= 0
+                ok = (dist <= gate) & same_side
+                cost[ok, j] = dist[ok]
+            big = 1e6
+            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
+            for r, c in zip(rows, cols, strict=True):
+                if np.isfinite(cost[r, c]):
+                    ids[r] = live[c].track_id
+        for k in range(len(s_mm)):
+            if ids[k] == 0:
+                track = Track(self._next)
+                self._next += 1
+                self.tracks.append(track)
+                ids[k] = track.track_id
+            track = self._by_id(ids[k])
+            track.frames.append(frame)
+            track.s_mm.append(float(s_mm[k]))
+            track.side.append(float(side[k]))
+            track.magnitude_mN.append(float(magnitude_mN[k]))
+        return ids
+
+    def _by_id(self, track_id: int) -> Track:
+        return next(t for t in self.tracks if t.track_id == track_id)
