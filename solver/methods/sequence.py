@@ -12,16 +12,18 @@ the contiguous frames where it pays for itself (:func:`~rodforce.solver.search.w
     score_K = Σ_f c_f(active support of f) + Σ_k [τ + κ · |span_k|]
 
 τ is the single-frame count penalty (the price of a position chosen along the grid,
-once per contact, not per frame), κ = χ²_d(0.9) the price of a force's d magnitudes in
-each frame it is present in. The count of frame ``t`` is that of the least score, its
-forces those whose span contains ``t``. A contact then gets its position from the whole
-span: each frame of the span polishes its support off the grid (re-linearized, as
-``global`` does) and a straight-line trajectory ``s(f) = a + b (f − t)``, ``|b|`` at most
-the drift bound, is fitted to those positions weighted by their Fisher information; the
-forces of frame ``t`` are its own constrained fit at ``a``, and their 95 % intervals
-profile the position out with the other frames' information on it added (a prior
-centred on the trajectory fitted without frame ``t``): the intervals are the pooled
-data's.
+once per contact, not per frame), κ the price of a force's magnitudes in each frame
+it is present in: the 0.9 quantile of the largest of the 2r + 1 χ²_q gains its path
+can pick from noise within the drift reach r (Bonferroni), q = d − ½ (the normal
+components and a tangential part the search's prior shrinks). The count of frame ``t``
+is that of the least score, its forces those whose span contains ``t``. A contact then
+gets its position from the whole span: each frame of the span polishes its support off
+the grid (re-linearized, as ``global`` does) and a straight-line trajectory ``s(f) = a +
+b (f − t)``, ``|b|`` at most the drift bound, is fitted to those positions weighted by
+their Fisher information; the forces of frame ``t`` are its own constrained fit at
+``a``, and their 95 % intervals profile the position out with the other frames'
+information on it added (a prior centred on the trajectory fitted without frame ``t``):
+the intervals are the pooled data's.
 
 What is proven (``solver.certificate``): the window paths of up to two forces are the
 exact optimum over grid supports with the drift bound (friction relaxed, as the
@@ -48,7 +50,7 @@ from rodforce.solver.methods.sequence_frames import FrameData, prepare_frame, sh
 from rodforce.solver.methods.tracks import TrackLinker
 from rodforce.solver.model.grid import grid_for_problem
 from rodforce.solver.problem import Result
-from rodforce.solver.search.window import best_path, best_span
+from rodforce.solver.search.window import best_path, best_span, best_track_path
 
 __all__ = ["MAX_WINDOW_FRAMES", "CommonGrid", "SequenceState", "Tracking", "WindowChoice", "decide",
            "SequenceSession", "estimate_sequence", "pooled",
@@ -108,57 +110,90 @@ def _reach(frames: list[FrameData], drift_mm: float) -> list[int]:
 
 
 def decide(frames: list[FrameData], target: int, drift_mm: float) -> WindowChoice:
-    """Count and support of ``frames[target]`` from its window ``frames`` (time order)."""
+    """Count and support of ``frames[target]`` from its window ``frames`` (time order).
+
+    Up to two forces: the exact birth-and-death path
+    (:func:`~rodforce.solver.search.window.best_track_path`); three: the three-force path
+    with each force's span, taken when its score is lower.
+    """
     fd_t = frames[target]
-    sizes = [K for K in fd_t.cs.count.sizes() if K <= MAX_POOLED_FORCES]
+    k_min = fd_t.cs.count.k_min
+    k_max = min(fd_t.cs.count.k_max, MAX_POOLED_FORCES)
     reach = _reach(frames, drift_mm)
-    kappa = float(chi2.isf(0.1, fd_t.gs.dim))
+    # A force's path may move by ``r`` cells each frame: its gain in a frame without it is
+    # the largest of 2r + 1 χ²_q draws, so κ is the 0.9 quantile of that (Bonferroni).
+    r = max(reach, default=0)
+    kappa = float(chi2.isf(0.1 / (2 * r + 1), fd_t.gs.dim - 0.5))
     tau = fd_t.tau
     W = len(frames)
-    scores: dict[int, float] = {}
-    best: tuple[float, tuple, list] | None = None
-    pair = best_path([f.costs[2] for f in frames], reach) if max(sizes) >= 2 else None
-    for K in sizes:
-        if K == 0:
-            path = np.zeros((W, 0), dtype=np.int64)
-            full = np.array([float(f.costs[0]) for f in frames])
-        elif K <= 2:
-            p = pair if K == 2 else best_path([f.costs[1] for f in frames], reach)
-            path, full = p.supports, p.frame_costs
-        else:
-            third = [f.third_costs(*pair.supports[n]) for n, f in enumerate(frames)]
-            p3 = best_path(third, reach)
-            path = np.sort(np.hstack([pair.supports, p3.supports]), axis=1)
-            full = p3.frame_costs
-        active = np.ones((W, K), dtype=bool)
-        penalty = 0.0
-        for k in range(K):
-            gain = np.array([_without(frames[n], path[n], k) - full[n] for n in range(W)])
-            a, b, _ = best_span(gain, kappa)
-            active[:, k] = False
-            if a >= 0:
-                active[a:b + 1, k] = True
-                penalty += tau + kappa * (b - a + 1)
-        total = penalty + sum(_cost(frames[n], path[n][active[n]], full[n], K)
-                              for n in range(W))
-        # A count whose forces are not all present somewhere is a smaller count.
-        if K and not active.any(axis=0).all():
-            continue
-        if K < fd_t.cs.count.k_min or K > 0 and active[target].sum() < fd_t.cs.count.k_min:
-            continue
-        scores[K] = total
-        if best is None or total < best[0]:
-            best = (total, path, active)
-    if best is None:  # min_forces forbids every count the spans allow: take the largest
-        K = max(sizes)
-        path = np.zeros((W, 0), dtype=np.int64) if K == 0 else (
-            pair.supports if K == 2 else best_path([f.costs[1] for f in frames], reach).supports)
-        best = (np.inf, path, np.ones((W, path.shape[1]), dtype=bool))
-    _, path, active = best
-    present = [k for k in range(path.shape[1]) if active[target, k]]
-    spans = [[(n, int(path[n, k])) for n in range(W) if active[n, k]] for k in present]
-    return WindowChoice(tuple(int(path[target, k]) for k in present), spans, scores,
-                        len(present))
+    options: dict[str, tuple[float, list, list]] = {}
+    if k_min <= 2:
+        tp = best_track_path([float(f.costs[0]) for f in frames], [f.costs[1] for f in frames],
+                             [f.costs[2] for f in frames], reach, kappa, tau, k_min,
+                             min(k_max, 2))
+        if np.isfinite(tp.cost):
+            options["0-2"] = (tp.cost, tp.supports, tp.labels)
+    if k_max >= 3:
+        three = _three_force_option(frames, reach, kappa, tau)
+        if three is not None and sum(1 for _ in three[2][target]) >= k_min:
+            options["3"] = three
+    if not options:
+        raise InputError("contacts", "no support satisfies the count, spacing and range "
+                         "constraints in this window")
+    best = min(options, key=lambda k: options[k][0])
+    _, supports, labels = options[best]
+    present = labels[target]
+    spans = [[(n, int(supports[n][labels[n].index(lab)])) for n in range(W)
+              if lab in labels[n]] for lab in present]
+    return WindowChoice(tuple(int(i) for i in supports[target]), spans,
+                        {k: v[0] for k, v in options.items()}, len(present))
+
+
+def _three_force_option(frames, reach, kappa, tau) -> tuple[float, list, list] | None:
+    """Three forces over the window, each present in its best span: ``(score, supports
+    per frame, labels per frame)``, or None when one of them is nowhere worth its price."""
+    W = len(frames)
+    pair = best_path([f.costs[2] for f in frames], reach)
+    path, full = _three_force_path(frames, pair.supports, reach)
+    active = np.zeros((W, 3), dtype=bool)
+    score = 0.0
+    for k in range(3):
+        gain = np.array([_without(frames[n], path[n], k) - full[n] for n in range(W)])
+        a, b, _ = best_span(gain, kappa)
+        if a < 0:
+            return None
+        active[a:b + 1, k] = True
+        score += tau + kappa * (b - a + 1)
+    score += sum(_cost(frames[n], path[n][active[n]], full[n], 3) for n in range(W))
+    supports = [tuple(int(v) for v in path[n][active[n]]) for n in range(W)]
+    labels = [tuple(int(k) for k in np.flatnonzero(active[n])) for n in range(W)]
+    return score, supports, labels
+
+
+THREE_FORCE_SWEEPS = 2
+
+
+def _three_force_path(frames: list[FrameData], pair: np.ndarray, reach: list[int]
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """A path of three forces: the best third given the pair's path, then each force's
+    path again given the other two (:data:`THREE_FORCE_SWEEPS` sweeps of coordinate
+    descent; each step is an exact path, so the window cost never rises)."""
+    W = len(frames)
+    third = best_path([f.third_costs(*pair[n]) for n, f in enumerate(frames)], reach)
+    path = np.sort(np.hstack([pair, third.supports]), axis=1)
+    full = third.frame_costs
+    for _ in range(THREE_FORCE_SWEEPS):
+        moved = False
+        for k in range(3):
+            rest = np.delete(path, k, axis=1)
+            p = best_path([f.third_costs(*rest[n]) for n, f in enumerate(frames)], reach)
+            if p.cost < float(np.sum(full)) - 1e-9:
+                path = np.sort(np.hstack([rest, p.supports]), axis=1)
+                full, moved = p.frame_costs, True
+        if not moved:
+            break
+    assert path.shape == (W, 3)
+    return path, full
 
 
 def _cost(fd: FrameData, support: np.ndarray, full: float, K: int) -> float:
@@ -239,7 +274,7 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
                   "force is the best given the pair's path; spans exact given the paths",
         "window_frames": [frames[0].index, frames[-1].index],
         "causal": tracking.causal,
-        "score_by_count": {str(k): float(v) for k, v in choice.scores.items()},
+        "window_score_by_forces": {k: float(v) for k, v in choice.scores.items()},
         "count_penalty": fd.tau,
         "frames_pooled_by_force": [len(sp) for sp in choice.spans],
         "grid_candidates": len(fd.grid),
@@ -297,17 +332,33 @@ class SequenceState:
                   and np.array_equal(f.grid, fd.grid)]
         choice = decide(frames, len(frames) - 1, self.tracking.max_drift_mm_per_frame)
         result = finish_frame(frames, len(frames) - 1, choice, self.tracking, t0)
-        assign_tracks(self.linker, index, result)
+        assign_tracks(self.linker, index, result, earlier(choice, frames, len(frames) - 1))
         return result
 
 
-def assign_tracks(linker: TrackLinker, index: int, result: Result) -> None:
-    """Give the result's forces their track ids (in place)."""
+def earlier(choice: WindowChoice, frames: list[FrameData], target: int) -> list:
+    """Per force of the target (in order of ``s``), where the window places the same
+    contact in the latest earlier frame of its span: ``(frame index, s_mm)`` or None."""
+    out = []
+    for span in choice.spans:
+        before = [(n, idx) for n, idx in span if n < target]
+        out.append(None if not before else
+                   (frames[before[-1][0]].index, float(frames[target].grid[before[-1][1]])))
+    # the result's forces are sorted by s; the spans follow the support's order
+    order = np.argsort([frames[target].grid[dict(sp)[target]] for sp in choice.spans],
+                       kind="stable")
+    return [out[k] for k in order]
+
+
+def assign_tracks(linker: TrackLinker, index: int, result: Result,
+                  earlier_s: list | None = None) -> None:
+    """Give the result's forces their track ids (in place); ``earlier_s`` (per force,
+    :func:`earlier`) lets the window's own association link them."""
     s = np.array([f.s_mm for f in result.forces])
     side = np.array([np.sign(f.normal_mN) if len(f.force_mN) == 2 else 0.0
                      for f in result.forces])
     mag = np.array([f.magnitude_mN for f in result.forces])
-    for f, tid in zip(result.forces, linker.link(index, s, side, mag), strict=True):
+    for f, tid in zip(result.forces, linker.link(index, s, side, mag, earlier_s), strict=True):
         f.track_id = tid
 
 
@@ -350,12 +401,14 @@ def solve_sequence(problems: Iterable, tracking: Tracking, grid_for: Callable | 
 
         def run(frames=frames, target=target, t0=t0) -> Result:
             choice = decide(frames, target, tracking.max_drift_mm_per_frame)
-            return finish_frame(frames, target, choice, tracking, t0)
+            res = finish_frame(frames, target, choice, tracking, t0)
+            res.certificate["_earlier"] = earlier(choice, frames, target)
+            return res
 
         res = _guard(lambda _i, _p: run(), i, None)
         if isinstance(res, Result):
             res.time_ms += fd.prep_ms
-            assign_tracks(linker, i, res)
+            assign_tracks(linker, i, res, res.certificate.pop("_earlier"))
         out.append(res)
     return out, linker
 

@@ -36,7 +36,8 @@ from rodforce.solver.problem import Problem
 from rodforce.solver.search.bounds import enumerate_unconstrained
 from rodforce.solver.search.polish import Polished, polish
 
-__all__ = ["REUSE_CELLS", "FrameData", "prepare_frame", "shift_information"]
+__all__ = ["REUSE_CELLS", "TANGENTIAL_PRIOR_MN", "FrameData", "prepare_frame",
+           "prior_system", "shift_information"]
 
 REUSE_CELLS = 2
 
@@ -57,8 +58,8 @@ class FrameData:
     notes : list of str
         Input warnings of this frame.
     cs : ConstraintSet
-    gs : NormalSystem
-        Reduced system on the common grid (first linearization), normal parts only.
+    gs : PriorSystem
+        Reduced system on the common grid, with the tangential prior.
     s2_mm2 : float
         σ_f² (mm²) the costs are divided by.
     costs : {0: float array (), 1: (M,), 2: (M, M)}
@@ -76,7 +77,7 @@ class FrameData:
     oriented: Oriented
     notes: list[str]
     cs: ConstraintSet
-    gs: NormalSystem
+    gs: PriorSystem
     s2_mm2: float
     costs: dict[int, np.ndarray]
     tau: float
@@ -160,13 +161,20 @@ def shift_information(fit: SupportFit, model: RodModel) -> np.ndarray:
     return np.where(diag > 0, 1.0 / (np.maximum(diag, 1e-300) * sigma2), 0.0)
 
 
+TANGENTIAL_PRIOR_MN = 200.0
+"""The search's prior scale of a tangential part: ``μ × 200 mN`` (μ the request's
+friction coefficient, 0.3 when none is given)."""
+
+
 @dataclass
-class NormalSystem:
-    """The grid system with each force's tangential part left out (friction, at most
-    μ ≈ 0.3 of the normal part, is fitted after the search): ``H`` (M·q, M·q), ``g``
-    (M·q,), q = d − 1 normal components per candidate. Without it, a tangential force
-    near the tip (which moves nothing) or pairs of tangential forces that mimic the
-    anchor make the unconstrained residuals meaningless."""
+class PriorSystem:
+    """The grid system with a Gaussian prior on each force's tangential part: ``H``
+    (M·d, M·d) plus ``λ t_j t_jᵀ`` on each candidate's block, λ = σ₀² / T², T =
+    :data:`TANGENTIAL_PRIOR_MN` × μ. Friction, the exact cone, is fitted after the
+    search; with the tangential parts left free a force near the tip (whose tangential
+    part moves nothing) and pairs whose tangential parts mimic the anchor make the
+    residuals meaningless, and with them left out (normal parts only) a strong force's
+    friction shifts the fitted positions by millimetres."""
 
     s_mm: np.ndarray
     dim: int
@@ -175,25 +183,17 @@ class NormalSystem:
     yy: float
 
 
-def normal_system(gs: GridSystem) -> NormalSystem:
-    """Reduce ``gs`` to the normal components of each candidate's force."""
+def prior_system(gs: GridSystem, lam_mm2_per_mN2: float) -> PriorSystem:
+    """``gs`` with the tangential prior of weight ``lam_mm2_per_mN2`` on every candidate."""
     M, d = len(gs.s_mm), gs.dim
+    H = gs.H.copy()
     t = gs.tangents
-    if d == 2:
-        N = np.stack([-t[:, 1], t[:, 0]], axis=1)[:, :, None]  # (M, 2, 1)
-    else:
-        helper = np.where(np.abs(t[:, [0]]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-        n1 = np.cross(t, helper)
-        n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
-        N = np.stack([n1, np.cross(t, n1)], axis=2)  # (M, 3, 2)
-    q = d - 1
-    H4 = gs.H.reshape(M, d, M, d)
-    Hn = np.einsum("iap,iajb,jbq->ipjq", N, H4, N).reshape(M * q, M * q)
-    gn = np.einsum("iap,ia->ip", N, gs.g.reshape(M, d)).ravel()
-    return NormalSystem(gs.s_mm, q, Hn, gn, gs.yy)
+    for j in range(M):
+        H[j * d:(j + 1) * d, j * d:(j + 1) * d] += lam_mm2_per_mN2 * np.outer(t[j], t[j])
+    return PriorSystem(gs.s_mm, d, H, gs.g, gs.yy)
 
 
-def _exact(gs: NormalSystem, supports: np.ndarray, rss: np.ndarray) -> np.ndarray:
+def _exact(gs: PriorSystem, supports: np.ndarray, rss: np.ndarray) -> np.ndarray:
     """``rss`` with the supports the batched enumeration left without a value (an
     ill-conditioned block, e.g. a force at the very tip, whose tangential part moves
     nothing) solved by least squares (pseudo-inverse), batched."""
@@ -210,8 +210,35 @@ def _exact(gs: NormalSystem, supports: np.ndarray, rss: np.ndarray) -> np.ndarra
     return rss
 
 
+def _grid_costs(model: RodModel, grid: np.ndarray, cs: ConstraintSet, lin=None):
+    """``(normal system, {1: c1 (M,), 2: c2 (M, M)} in mm², the full grid system)`` on
+    ``lin`` (default: the first linearization)."""
+    gs = build_grid_system(model, grid, lin)
+    M = len(grid)
+    mu = cs.friction.mu if cs.friction.mu is not None else 0.3
+    s2_0 = max(point_noise_mm(model) ** 2, SIGMA_FLOOR_MM**2)
+    ns = prior_system(gs, s2_0 / max(mu * TANGENTIAL_PRIOR_MN, 1.0) ** 2)
+    en = enumerate_unconstrained(ns.H, ns.g, ns.yy, grid, ns.dim, (0, 1, 2),
+                                 cs.spacing.min_spacing_mm)
+    rng = cs.search_range
+    allowed = (grid >= rng.lo_mm - 1e-9) & (grid <= rng.hi_mm + 1e-9)
+    c1 = np.where(allowed, _exact(ns, en[1].supports, en[1].rss), np.inf)
+    c2 = np.full((M, M), np.inf)
+    i, j = en[2].supports.T
+    c2[i, j] = _exact(ns, en[2].supports, en[2].rss)
+    c2[~allowed, :] = np.inf
+    c2[:, ~allowed] = np.inf
+    return ns, {1: c1, 2: c2}, gs
+
+
 def prepare_frame(index: int, problem: Problem, grid: np.ndarray) -> FrameData:
     """Check, orient and reduce one frame on the common ``grid`` (M,) mm.
+
+    The costs are taken on the shape fitted by the frame's own best support of up to
+    two forces, polished and re-linearized (as ``global`` polishes before it counts):
+    on the first linearization, the misfit a strong force's linearization leaves (tens
+    of σ² on a large bend) is consistent from frame to frame, and the window would
+    pool it into a spurious force.
 
     Raises :class:`rodforce.errors.InputError` on bad input, as a single frame would.
     """
@@ -223,23 +250,24 @@ def prepare_frame(index: int, problem: Problem, grid: np.ndarray) -> FrameData:
     if problem.max_grid_candidates is not None:
         check_grid_size(problem, model.cl.length_mm)
     cs = ConstraintSet.from_problem(problem, model.cl.length_mm)
-    gs = build_grid_system(model, grid)
-    d, M = model.dim, len(grid)
-    ns = normal_system(gs)
-    en = enumerate_unconstrained(ns.H, ns.g, ns.yy, grid, ns.dim, (0, 1, 2),
-                                 cs.spacing.min_spacing_mm)
-    rng = cs.search_range
-    allowed = (grid >= rng.lo_mm - 1e-9) & (grid <= rng.hi_mm + 1e-9)
-    c1 = np.where(allowed, _exact(ns, en[1].supports, en[1].rss), np.inf)
-    c2 = np.full((M, M), np.inf)
-    i, j = en[2].supports.T
-    c2[i, j] = _exact(ns, en[2].supports, en[2].rss)
-    c2[~allowed, :] = np.inf
-    c2[:, ~allowed] = np.inf
-    best_pair = float(np.min(c2)) if np.isfinite(c2).any() else float(np.min(c1))
+    d = model.dim
     rows = model.n * d - model.n_anchor_params
-    s2 = max(point_noise_mm(model) ** 2, SIGMA_FLOOR_MM**2,
-             best_pair / max(rows - 2 * (d + 1), 1))
-    costs = {0: np.array(gs.yy / s2), 1: c1 / s2, 2: c2 / s2}
-    return FrameData(index, problem, model, o, notes, cs, ns, s2, costs,
-                     grid_count_tau(gs, cs), (time.perf_counter() - t0) * 1e3)
+    ns, c, gs = _grid_costs(model, grid, cs)
+    tau = grid_count_tau(gs, cs)
+    # The frame's own best support (count by the single-frame penalty on the grid).
+    s2_0 = max(point_noise_mm(model) ** 2, SIGMA_FLOOR_MM**2)
+    options = [((), ns.yy)] + [((int(np.argmin(c[1])),), float(np.min(c[1])))]
+    if np.isfinite(c[2]).any():
+        ij = np.unravel_index(int(np.argmin(c[2])), c[2].shape)
+        options.append(((int(ij[0]), int(ij[1])), float(c[2][ij])))
+    support = min(options, key=lambda o_: o_[1] / s2_0 + tau * len(o_[0]))[0]
+    fd = FrameData(index, problem, model, o, notes, cs, ns, s2_0, {}, tau, 0.0)
+    if support:
+        pol, _ = fd.polished(support)
+        ns, c, gs = _grid_costs(model, grid, cs, pol.lin)
+    best_pair = float(np.min(c[2])) if np.isfinite(c[2]).any() else float(np.min(c[1]))
+    s2 = max(s2_0, best_pair / max(rows - 2 * (d + 1), 1))
+    fd.gs, fd.s2_mm2 = ns, s2
+    fd.costs = {0: np.array(ns.yy / s2), 1: c[1] / s2, 2: c[2] / s2}
+    fd.prep_ms = (time.perf_counter() - t0) * 1e3
+    return fd

@@ -16,11 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["GATE_SLACK_MM", "MEMORY_FRAMES", "Track", "TrackLinker"]
+__all__ = ["GATE_SLACK_MM", "MEMORY_FRAMES", "WINDOW_GATE_MM", "Track", "TrackLinker"]
 
 GATE_SLACK_MM = 3.0
 """Beyond the drift bound, what a position estimate may move by between frames (the
 position intervals of weak forces are several mm wide)."""
+WINDOW_GATE_MM = 8.0
+"""How far (mm) the estimator's own earlier placement of a contact may be from a track's
+last position and still continue it: less than the 10 mm default spacing of contacts."""
 MEMORY_FRAMES = 3
 """A track unseen for more frames than this ends; a contact seen again later is new."""
 
@@ -55,9 +58,16 @@ class TrackLinker:
         self._next = 1
 
     def link(self, frame: int, s_mm: np.ndarray, side: np.ndarray,
-             magnitude_mN: np.ndarray) -> list[int]:
+             magnitude_mN: np.ndarray, earlier: list | None = None) -> list[int]:
         """Track ids (K,) for the forces of frame ``frame`` at arclengths ``s_mm`` (K,),
-        pushing to ``side`` (K,) (2D: sign of the normal part; 0 in 3D)."""
+        pushing to ``side`` (K,) (2D: sign of the normal part; 0 in 3D).
+
+        ``earlier`` (K,), optional: per force ``(frame f, s_f)``, where the estimator
+        itself placed the same contact in an earlier frame f (a window of frames), or
+        None. A track last seen in frame f may then be matched on ``|s_f − its s|`` up to
+        :data:`WINDOW_GATE_MM`, which holds when a weak contact's estimate moves by more
+        than the drift gate from frame to frame.
+        """
         s_mm = np.asarray(s_mm, dtype=float)
         live = [t for t in self.tracks if frame - t.last_frame <= MEMORY_FRAMES
                 and t.last_frame < frame]
@@ -69,6 +79,11 @@ class TrackLinker:
                 dist = np.abs(s_mm - t.s_mm[-1])
                 same_side = (side * t.side[-1]) >= 0
                 ok = (dist <= gate) & same_side
+                for k, e in enumerate(earlier or []):
+                    if e is not None and e[0] == t.last_frame and same_side[k]:
+                        d_e = abs(e[1] - t.s_mm[-1])
+                        if d_e <= WINDOW_GATE_MM:
+                            ok[k], dist[k] = True, min(d_e, dist[k])
                 cost[ok, j] = dist[ok]
             big = 1e6
             rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))

@@ -124,3 +124,137 @@ def best_span(gain: np.ndarray, price: float) -> tuple[int, int, float]:
         if run > best:
             best, a_best, b_best = run, a, f
     return a_best, b_best, float(best)
+
+
+@dataclass
+class TrackPath:
+    """The least-cost joint path of up to two forces that may appear and vanish.
+
+    Attributes
+    ----------
+    supports : list of W tuples of int
+        Grid indices present in each frame, increasing.
+    labels : list of W tuples of int
+        The identity of each present force (same label = same contact across frames).
+    cost : float
+        Window cost including the births' and the frames' prices (σ² units).
+    """
+
+    supports: list[tuple[int, ...]]
+    labels: list[tuple[int, ...]]
+    cost: float
+
+
+def best_track_path(c0: list[float], c1: list[np.ndarray], c2: list[np.ndarray],
+                    reach: list[int], kappa: float, tau: float, k_min: int = 0,
+                    k_max: int = 2) -> TrackPath:
+    """Exact least-cost path over frames of 0, 1 or 2 forces with births and deaths.
+
+    A frame in state "no force", "one force at j" or "two forces at (i, j)" costs
+    ``c0``, ``c1[j] + κ`` or ``c2[i, j] + 2κ``; a force that exists in consecutive
+    frames moves by at most ``reach`` cells; a force appearing (in the first frame or
+    later) costs ``τ``; vanishing is free. Viterbi over the three state families,
+    O(M² r) per frame.
+
+    Parameters
+    ----------
+    c0 : list of W float; c1 : list of W (M,) arrays; c2 : list of W (M, M) arrays
+        Per frame costs (σ² units), ``inf`` where not allowed (``c2`` only for i < j).
+    reach : list of W − 1 int
+    kappa, tau : float
+        Price per force per frame, and per appearance.
+    k_min, k_max : int
+        Forces allowed in every frame.
+    """
+    W = len(c0)
+    M = len(c1[0])
+    inf = np.inf
+    ok0, ok1, ok2 = k_min <= 0, k_min <= 1 <= k_max, k_max >= 2
+    cols = np.arange(M)
+
+    def frame(n):
+        a = c0[n] if ok0 else inf
+        b = c1[n] + kappa if ok1 else np.full(M, inf)
+        c = c2[n] + 2 * kappa if ok2 else np.full((M, M), inf)
+        return a, b, c
+
+    a, b, c = frame(0)
+    V0, V1, V2 = a, b + tau, c + 2 * tau
+    steps = []
+    for n in range(1, W):
+        r = reach[n - 1]
+        a, b, c = frame(n)
+        # A force surviving at x: from one force, or from two of which the other ends.
+        m11, off11 = running_min(V1, r, 0)
+        rowarg = np.argmin(V2, axis=1)
+        m21a, off21a = running_min(V2[cols, rowarg], r, 0)  # the survivor was slot 0
+        colarg = np.argmin(V2, axis=0)
+        m21b, off21b = running_min(V2[colarg, cols], r, 0)  # the survivor was slot 1
+        surv = np.stack([m11, m21a, m21b])
+        chS = np.argmin(surv, axis=0)
+        mS = surv[chS, cols]
+        # Everything ends: the best previous state of any kind.
+        i1, i2 = int(np.argmin(V1)), int(np.argmin(V2))
+        ends = [V0, float(V1[i1]), float(V2.flat[i2])]
+        chE = int(np.argmin(ends))
+        vE = ends[chE]
+        m0, off0 = running_min(V2, r, 0)
+        m22, off1 = running_min(m0, r, 1)
+        opts2 = np.stack([m22, np.broadcast_to(mS[:, None] + tau, (M, M)),
+                          np.broadcast_to(mS[None, :] + tau, (M, M)),
+                          np.full((M, M), vE + 2 * tau)])
+        ch2 = np.argmin(opts2, axis=0)
+        opts1 = np.stack([mS, np.full(M, vE + tau)])
+        ch1 = np.argmin(opts1, axis=0)
+        steps.append(dict(off11=off11, rowarg=rowarg, colarg=colarg, off21a=off21a,
+                          off21b=off21b, chS=chS, chE=chE, i1=i1,
+                          i2=tuple(int(v) for v in np.unravel_index(i2, (M, M))),
+                          off0=off0, off1=off1, ch2=ch2, ch1=ch1))
+        V0, V1, V2 = (a + vE, b + opts1[ch1, cols],
+                      c + np.take_along_axis(opts2, ch2[None], 0)[0])
+    finals = [V0, float(np.min(V1)), float(np.min(V2))]
+    fam = int(np.argmin(finals))
+    state: tuple[int, ...] = ((), (int(np.argmin(V1)),), tuple(
+        int(v) for v in np.unravel_index(int(np.argmin(V2)), (M, M))))[fam]
+    fresh = iter(range(10**9))
+    labels = tuple(next(fresh) for _ in state)
+    supports, labs = [state], [labels]
+
+    def survivor(st, x: int, label: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """The previous state of a force now at x that survived (label kept)."""
+        ch = int(st["chS"][x])
+        if ch == 0:
+            return (x + int(st["off11"][x]),), (label,)
+        if ch == 1:
+            i0 = x + int(st["off21a"][x])
+            return (i0, int(st["rowarg"][i0])), (label, next(fresh))
+        j0 = x + int(st["off21b"][x])
+        return (int(st["colarg"][j0]), j0), (next(fresh), label)
+
+    def ended(st) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        prev = ((), (st["i1"],), st["i2"])[st["chE"]]
+        return prev, tuple(next(fresh) for _ in prev)
+
+    for n in range(W - 1, 0, -1):
+        st = steps[n - 1]
+        if len(state) == 0:
+            prev, plab = ended(st)
+        elif len(state) == 1:
+            j = state[0]
+            prev, plab = survivor(st, j, labels[0]) if st["ch1"][j] == 0 else ended(st)
+        else:
+            i, j = state
+            ch = int(st["ch2"][i, j])
+            if ch == 0:
+                jj = j + int(st["off1"][i, j])
+                prev, plab = (i + int(st["off0"][i, jj]), jj), labels
+            elif ch == 1:
+                prev, plab = survivor(st, i, labels[0])
+            elif ch == 2:
+                prev, plab = survivor(st, j, labels[1])
+            else:
+                prev, plab = ended(st)
+        state, labels = prev, plab
+        supports.append(state)
+        labs.append(labels)
+    return TrackPath(supports[::-1], labs[::-1], float(finals[fam]))

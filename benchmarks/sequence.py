@@ -1,0 +1,199 @@
+"""Sequences: single frames vs the pooled ``sequence`` vs ``causal``, on the same noisy frames.
+
+Usage::
+
+    python benchmarks/sequence.py [--per-scenario 3] [--frames 12] [--noise white|smooth]
+
+Sequences of 12 frames at 15 frames/s from the independent nonlinear simulator
+(:mod:`rodforce.solver.evaluation.sequences`: a wire pushed harder, advanced and withdrawn
+1 mm a frame, a weak contact appearing, a tip contact lifting off, a weak third force,
+two forces 18 mm apart, a soft tip, 3D), with 0.1 mm noise drawn afresh each frame
+(``white``; ``smooth``: a correlated ~30 mm error of 0.1 mm peak plus the white noise).
+Every frame goes through the HTTP app (in-process): ``/v1/estimate`` one by one
+(``method: global``), and ``/v1/estimate/sequence`` with ``tracking.window_frames: 8``,
+centred and causal.
+
+Printed per mode: count right (frames whose force count is the true one), mean position
+error (mm, forces of count-right frames, matched in order along the wire), relative
+magnitude error (forces ≥ 50 mN, and all), 95 % coverage of the magnitude and position
+intervals, track id switches (a true contact whose id changes between consecutive frames
+it is found in), spurious tracks on sequences whose contacts never change, failed frames,
+and the solve time per frame (the service's ``solver.time_ms``; medians).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+for _v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rodforce.solver.evaluation.sequences import SCENARIOS, make_sequences  # noqa: E402
+
+STEADY = ("held_pushed", "weak_third", "close_pair", "soft_tip", "3d")
+MODES = ("single", "sequence", "causal")
+
+
+def _client():
+    from fastapi.testclient import TestClient
+
+    from rodforce.app.main import create_app
+    from rodforce.app.settings import Settings
+
+    app = create_app(Settings(max_time_limit_ms=60000.0))
+    client = TestClient(app)
+    client.__enter__()
+    for _ in range(600):
+        if client.get("/readyz").status_code == 200:
+            return client
+        time.sleep(0.1)
+    raise RuntimeError("the app did not become ready")
+
+
+def run_modes(client, req: dict) -> dict[str, list[dict]]:
+    """Per mode, one reply entry per frame (``{"error": ...}`` for a failed frame)."""
+    shared = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
+    out: dict[str, list[dict]] = {"single": []}
+    for fr in req["frames"]:
+        r = client.post("/v1/estimate", json={**shared, "centerline": fr["centerline"]})
+        out["single"].append(r.json() if r.status_code == 200 else {"error": r.json()})
+    for mode, causal in (("sequence", False), ("causal", True)):
+        body = {**req, "tracking": {"window_frames": 8, "causal": causal}}
+        r = client.post("/v1/estimate/sequence", json=body)
+        if r.status_code != 200:
+            raise RuntimeError(f"{mode}: HTTP {r.status_code}: {r.text[:300]}")
+        out[mode] = r.json()["frames"]
+    return out
+
+
+def score(seq, replies: list[dict]) -> dict:
+    """The figures of one mode on one sequence."""
+    s = {"frames": 0, "count_right": 0, "failed": 0, "pos": [], "rel": [], "mag_true": [],
+         "mag_cover": [], "pos_cover": [], "time_ms": [], "switches": 0, "tracks": set()}
+    last_id: dict[int, int] = {}
+    for fr, rep in zip(seq.frames, replies, strict=True):
+        s["frames"] += 1
+        if "error" in rep:
+            s["failed"] += 1
+            continue
+        s["time_ms"].append(rep["solver"]["time_ms"])
+        forces = sorted(rep["forces"], key=lambda f: f["s_mm"])
+        for f in forces:
+            if f.get("track_id") is not None:
+                s["tracks"].add(f["track_id"])
+        if len(forces) != len(fr.true_s_mm):
+            continue
+        s["count_right"] += 1
+        for f, ts, tf, tid in zip(forces, fr.true_s_mm, fr.true_forces_mN, fr.true_track,
+                                  strict=True):
+            mag = float(np.linalg.norm(tf))
+            s["pos"].append(abs(f["s_mm"] - ts))
+            s["rel"].append(abs(f["magnitude_mN"] - mag) / mag)
+            s["mag_true"].append(mag)
+            lo, hi = f["ci95_range_mN"] or (np.nan, np.nan)
+            s["mag_cover"].append(lo <= mag <= hi)
+            if f["s_ci95_range_mm"]:
+                a, b = f["s_ci95_range_mm"]
+                s["pos_cover"].append(a <= ts <= b)
+            if f.get("track_id") is not None:
+                if int(tid) in last_id and last_id[int(tid)] != f["track_id"]:
+                    s["switches"] += 1
+                last_id[int(tid)] = f["track_id"]
+    return s
+
+
+def summarize(rows: list[tuple[str, dict]], n_true_tracks: dict) -> dict:
+    frames = sum(r["frames"] for _, r in rows)
+    pos = np.concatenate([r["pos"] for _, r in rows] or [[]])
+    rel = np.concatenate([r["rel"] for _, r in rows] or [[]])
+    mag = np.concatenate([r["mag_true"] for _, r in rows] or [[]])
+    big = mag >= 50.0
+    spurious = sum(max(len(r["tracks"]) - n_true_tracks[id(r)], 0)
+                   for scen, r in rows if scen in STEADY)
+    return {
+        "count_right_%": 100.0 * sum(r["count_right"] for _, r in rows) / max(frames, 1),
+        "position_mm": float(np.mean(pos)) if len(pos) else np.nan,
+        "rel_ge50_%": 100.0 * float(np.mean(rel[big])) if big.any() else np.nan,
+        "rel_all_%": 100.0 * float(np.mean(rel)) if len(rel) else np.nan,
+        "mag_cover_%": 100.0 * float(np.mean(np.concatenate(
+            [r["mag_cover"] for _, r in rows] or [[]]))),
+        "pos_cover_%": 100.0 * float(np.mean(np.concatenate(
+            [r["pos_cover"] for _, r in rows] or [[]]))) if any(
+            r["pos_cover"] for _, r in rows) else np.nan,
+        "id_switches": sum(r["switches"] for _, r in rows),
+        "spurious_tracks": spurious,
+        "failed": sum(r["failed"] for _, r in rows),
+        "time_ms_p50": float(np.median(np.concatenate([r["time_ms"] for _, r in rows]))),
+    }
+
+
+def _print_counts(scen: str, seq, replies: dict) -> None:
+    true = "".join(str(len(f.true_s_mm)) for f in seq.frames)
+    print(f"{scen:12s} true {true}")
+    for m in MODES:
+        got = "".join("E" if "error" in r else str(len(r["forces"])) for r in replies[m])
+        ids = [[f.get("track_id") for f in r.get("forces", [])] for r in replies[m]]
+        print(f"{'':12s} {m[:4]} {got}  {ids if m != 'single' else ''}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--per-scenario", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=12)
+    ap.add_argument("--noise", choices=("white", "smooth"), default="white")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--verbose", action="store_true", help="print each sequence's counts")
+    args = ap.parse_args(argv)
+    client = _client()
+    rng = np.random.default_rng(args.seed)
+    rows: dict[str, list[tuple[str, dict]]] = {m: [] for m in MODES}
+    true_tracks: dict[int, int] = {}
+    by_scen: dict[str, dict[str, list]] = {}
+    t0 = time.perf_counter()
+    for scen in args.scenarios.split(","):
+        for seq in make_sequences(args.seed + 101 * SCENARIOS.index(scen), args.per_scenario, scen,
+                                  n_frames=args.frames):
+            pts = seq.noisy_frames(rng, noise=args.noise, sigma_mm=0.1)
+            if args.noise == "smooth":
+                pts = [p + rng.normal(0.0, 0.1, p.shape) for p in pts]
+            replies = run_modes(client, seq.to_request(pts))
+            if args.verbose:
+                _print_counts(scen, seq, replies)
+            for m in MODES:
+                sc = score(seq, replies[m])
+                true_tracks[id(sc)] = seq.n_tracks
+                rows[m].append((scen, sc))
+                by_scen.setdefault(scen, {}).setdefault(m, []).append(sc)
+    n_seq = len(rows["single"])
+    print(f"# sequences: {n_seq} ({args.per_scenario} per scenario) x {args.frames} frames, "
+          f"noise {args.noise} 0.1 mm, window 8; {time.perf_counter() - t0:.0f} s")
+    cols = ("count_right_%", "position_mm", "rel_ge50_%", "rel_all_%", "mag_cover_%",
+            "pos_cover_%", "id_switches", "spurious_tracks", "failed", "time_ms_p50")
+    print("| mode | " + " | ".join(cols) + " |")
+    print("|---" * (len(cols) + 1) + "|")
+    summary = {m: summarize(rows[m], true_tracks) for m in MODES}
+    for m in MODES:
+        print(f"| {m} | " + " | ".join(f"{summary[m][c]:.3g}" for c in cols) + " |")
+    print(f"time ratio sequence/single {summary['sequence']['time_ms_p50'] / summary['single']['time_ms_p50']:.2f}, "
+          f"causal/single {summary['causal']['time_ms_p50'] / summary['single']['time_ms_p50']:.2f}")
+    print("\n# count right % by scenario (single / sequence / causal)")
+    for scen, d in by_scen.items():
+        cr = [100.0 * sum(r["count_right"] for r in d[m]) / max(sum(r["frames"] for r in d[m]), 1)
+              for m in MODES]
+        pe = [np.mean(np.concatenate([r["pos"] for r in d[m]] or [[]])) for m in MODES]
+        print(f"{scen:12s} " + " / ".join(f"{v:5.1f}" for v in cr)
+              + "   position mm " + " / ".join(f"{v:.2f}" for v in pe))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
