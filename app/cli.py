@@ -1,7 +1,8 @@
-"""``rodforce`` command line: estimate, simulate, serve.
+"""``rodforce`` command line: estimate, track, simulate, plot, serve.
 
-``estimate`` and ``simulate`` read the same JSON bodies as the HTTP routes and print
-the same JSON responses; bad input exits with status 2 and a message naming the field.
+``estimate``, ``track`` and ``simulate`` read the same JSON bodies as the HTTP routes
+(``/v1/estimate``, ``/v1/estimate/sequence``, ``/v1/simulate``) and print the same JSON
+responses; bad input exits with status 2 and a message naming the field.
 """
 
 from __future__ import annotations
@@ -33,8 +34,17 @@ class _InputError(Exception):
     """Bad input: the message names the field; the CLI exits with status 2."""
 
 
-def _solve(path: str):
-    """Validate the request in ``path`` and estimate: (problem, result)."""
+def _load(path: str):
+    """The JSON in ``path`` (or stdin for ``-``); bad JSON is an input error."""
+    try:
+        return _read_json(path)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise _InputError(f"{path}: {exc}") from exc
+
+
+def _solve(path: str, data=None):
+    """Validate the request in ``path`` (or ``data`` read from it) and estimate:
+    (problem, result)."""
     from pydantic import ValidationError
 
     from rodforce.app.messages import field_errors, one_line
@@ -42,7 +52,8 @@ def _solve(path: str):
     from rodforce.solver.methods.estimate import estimate
 
     try:
-        problem = EstimateRequest.model_validate(_read_json(path)).to_problem()
+        data = _read_json(path) if data is None else data
+        problem = EstimateRequest.model_validate(data).to_problem()
         return problem, estimate(problem)
     except (OSError, json.JSONDecodeError) as exc:
         raise _InputError(f"{path}: {exc}") from exc
@@ -58,6 +69,57 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     _, result = _solve(args.file)
     print(json.dumps(estimate_response(result), indent=2 if args.pretty else None))
     return 0
+
+
+def _service():
+    """The service object the routes use (settings from ``RODFORCE_*``, as for
+    ``rodforce serve``), without its HTTP side: no pool thread is started."""
+    import logging
+
+    _extra("rodforce.app.service", "service")
+    from rodforce.app.service import Service
+    from rodforce.app.settings import Settings
+
+    log = logging.getLogger("rodforce.cli")
+    if not log.handlers:  # the service's own warnings (a frame that failed) on stderr
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+        log.addHandler(handler)
+        log.propagate = False
+    try:
+        settings = Settings.from_env(workers=1)
+    except ValueError as exc:
+        raise _InputError(str(exc)) from None
+    log.setLevel(logging.DEBUG if settings.log_level == "debug" else logging.WARNING)
+    return Service(settings, log)
+
+
+def _track(path: str, data=None) -> dict:
+    """Validate the sequence request in ``path`` (or ``data`` read from it) and solve it
+    with the code of ``POST /v1/estimate/sequence``: the reply."""
+    _extra("rodforce.app.sequences", "service")
+    from pydantic import ValidationError
+
+    from rodforce.app.messages import field_errors, one_line
+    from rodforce.app.sequence_schemas import SequenceRequest
+    from rodforce.app.sequences import run_sequence
+
+    data = _load(path) if data is None else data
+    try:
+        body = SequenceRequest.model_validate(data)
+    except ValidationError as exc:
+        raise _InputError(one_line(field_errors(exc.errors()))) from exc
+    svc = _service()
+    try:
+        return run_sequence(svc, body)
+    except InputError as exc:  # the same words as the HTTP 422
+        raise _InputError(one_line([{"field": exc.field, "message": exc.problem}])) from exc
+
+
+def cmd_track(args: argparse.Namespace) -> int:
+    reply = _track(args.file)
+    print(json.dumps(reply, indent=2 if args.pretty else None))
+    return 0 if reply["failed"] == 0 else 1
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -84,11 +146,23 @@ def _extra(module: str, extra: str):
                           f"installed): pip install 'rodforce[{extra}]'") from None
 
 
-def cmd_plot(args: argparse.Namespace) -> int:
-    plot_frame = _extra("rodforce.app.plot", "plot").plot_frame
+def is_sequence(data) -> bool:
+    """Whether ``data`` is a sequence request or reply (it has ``frames``) rather than
+    one frame's request."""
+    return isinstance(data, dict) and "frames" in data
 
-    problem, result = _solve(args.file)
-    plot_frame(problem, result, args.output)
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    plot = _extra("rodforce.app.plot", "plot")
+
+    data = _load(args.file)
+    if is_sequence(data):
+        # a reply (it has its tracks) is drawn as it is; a request is solved first
+        reply = data if "tracks" in data else _track(args.file, data)
+        plot.plot_sequence(reply, args.output)
+    else:
+        problem, result = _solve(args.file, data)
+        plot.plot_frame(problem, result, args.output)
     print(args.output)
     return 0
 
@@ -107,11 +181,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("file")
     p.add_argument("--pretty", action="store_true")
     p.set_defaults(func=cmd_estimate)
+    p = sub.add_parser(
+        "track", help="contact forces of a sequence of frames, tracked (JSON file or -)",
+        description="Solve a sequence request (the body of POST /v1/estimate/sequence) and "
+        "print its reply. Exit status: 0 every frame solved, 1 some frames have an error "
+        "entry (the reply is printed), 2 the request itself is invalid.")
+    p.add_argument("file")
+    p.add_argument("--pretty", action="store_true")
+    p.set_defaults(func=cmd_track)
     p = sub.add_parser("simulate", help="nonlinear forward simulation (JSON file or -)")
     p.add_argument("file")
     p.add_argument("--pretty", action="store_true")
     p.set_defaults(func=cmd_simulate)
-    p = sub.add_parser("plot", help="draw a frame's estimate as a PNG")
+    p = sub.add_parser("plot", help="draw a frame's estimate, or a sequence's tracks, as a PNG",
+                       description="A frame request is estimated and drawn; a sequence "
+                       "request (with frames) is tracked and its forces drawn over time; a "
+                       "sequence reply is drawn as it is.")
     p.add_argument("file")
     p.add_argument("-o", "--output", default="frame.png")
     p.set_defaults(func=cmd_plot)

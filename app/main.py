@@ -28,6 +28,7 @@ from rodforce.app.middleware import ServiceMiddleware  # noqa: E402
 from rodforce.app.routes import ops, v1  # noqa: E402
 from rodforce.app.service import Service  # noqa: E402
 from rodforce.app.settings import Settings  # noqa: E402
+from rodforce.app.stream import stream  # noqa: E402
 
 VERSION = "0.1.0"
 DESCRIPTION = """\
@@ -76,6 +77,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.service = svc
     app.include_router(v1)
+    app.include_router(stream)
     app.include_router(ops)
 
     def _note_invalid(request: Request, err: ApiError) -> None:
@@ -113,7 +115,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        headers=dict(exc.headers or {}))
         return err.response(_rid(request))
 
-    routes = frozenset(getattr(r, "path", None) for r in [*app.routes, *v1.routes, *ops.routes])
+    routes = frozenset(getattr(r, "path", None)
+                       for r in [*app.routes, *v1.routes, *stream.routes, *ops.routes])
     routes -= {None}
     app.add_middleware(ServiceMiddleware, service=svc, routes=routes)
     if settings.cors_origins:

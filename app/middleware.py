@@ -5,7 +5,8 @@ Order inside one request, and why:
 1. a request id (the client's ``X-Request-ID`` if it is sane, else a new one), echoed
    in the reply;
 2. the API key, when configured, for everything but the open paths (health,
-   readiness, metrics, docs) - checked before the body is read;
+   readiness, metrics, docs) - checked before the body is read, and for a WebSocket
+   (``/v1/stream``) before the handshake is accepted;
 3. the body limit: ``Content-Length`` above it is refused unread, and a body without
    one (chunked) is counted while it streams in and refused as soon as it passes the
    limit. The accepted body is then replayed to the app;
@@ -46,12 +47,14 @@ class ServiceMiddleware:
         self.limit = service.settings.max_body_bytes
 
     async def __call__(self, scope, receive, send):
+        if scope["type"] == "websocket":
+            await self._websocket(scope, receive, send)
+            return
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        headers = {k.decode("latin-1").lower(): v for k, v in scope.get("headers", [])}
-        rid = headers.get("x-request-id", b"").decode("latin-1")
-        rid = rid if _REQUEST_ID_RE.match(rid) else uuid.uuid4().hex
+        headers = _headers(scope)
+        rid = _request_id(headers)
         ctx = {"request_id": rid}
         scope["rodforce"] = ctx
         state = {"status": 500, "started": False}
@@ -84,17 +87,9 @@ class ServiceMiddleware:
 
     async def _handle(self, scope, receive, send, headers, ctx):
         rid = ctx["request_id"]
-        if self.key is not None and scope.get("path", "") not in OPEN_PATHS:
-            given = headers.get("x-api-key")
-            if given is None or not hmac.compare_digest(given, self.key):
-                self.svc.metrics.rejections.labels("unauthorized").inc()
-                what = "missing" if given is None else "wrong"
-                await _reply(send, ApiError(
-                    401, "unauthorized", f"X-API-Key: {what} API key",
-                    [{"field": "X-API-Key", "message": f"{what} API key", "type": "auth"}],
-                    headers={"WWW-Authenticate": 'ApiKey header="X-API-Key"'},
-                ), rid)
-                return
+        if (err := self._unauthorized(scope, headers)) is not None:
+            await _reply(send, err, rid)
+            return
         if scope.get("method") in ("POST", "PUT", "PATCH"):
             receive = await self._read_body(receive, send, headers, rid)
             if receive is None:
@@ -107,6 +102,40 @@ class ServiceMiddleware:
             await _reply(send, self.svc.busy(what), rid)
             return
         await self.app(scope, receive, send)
+
+    def _unauthorized(self, scope, headers) -> ApiError | None:
+        """The 401 for a missing or wrong API key (None: the key is fine or not needed)."""
+        if self.key is None or scope.get("path", "") in OPEN_PATHS:
+            return None
+        given = headers.get("x-api-key")
+        if given is not None and hmac.compare_digest(given, self.key):
+            return None
+        self.svc.metrics.rejections.labels("unauthorized").inc()
+        what = "missing" if given is None else "wrong"
+        return ApiError(
+            401, "unauthorized", f"X-API-Key: {what} API key",
+            [{"field": "X-API-Key", "message": f"{what} API key", "type": "auth"}],
+            headers={"WWW-Authenticate": 'ApiKey header="X-API-Key"'},
+        )
+
+    async def _websocket(self, scope, receive, send):
+        """A WebSocket handshake (``/v1/stream``): request id and API key, checked before
+        the app can accept the connection. A refused handshake gets the same 401 reply as
+        HTTP where the server supports the ASGI denial response (uvicorn, the test
+        client), else a plain close, which the server turns into HTTP 403."""
+        headers = _headers(scope)
+        rid = _request_id(headers)
+        scope["rodforce"] = {"request_id": rid}
+        err = self._unauthorized(scope, headers)
+        if err is None:
+            await self.app(scope, receive, send)
+            return
+        self.svc.log.info("websocket refused", extra={
+            "request_id": rid, "path": scope.get("path"), "status": err.status})
+        if "websocket.http.response" in (scope.get("extensions") or {}):
+            await _reply(send, err, rid, kind="websocket.http.response")
+        else:
+            await send({"type": "websocket.close", "code": 1008})
 
     async def _read_body(self, receive, send, headers, rid):
         """The whole body, replayed as one message; None if refused (reply sent)."""
@@ -176,9 +205,23 @@ class ServiceMiddleware:
         self.svc.log.log(level, "request", extra=fields)
 
 
-async def _reply(send, err: ApiError, rid: str) -> None:
+def _headers(scope) -> dict[str, bytes]:
+    return {k.decode("latin-1").lower(): v for k, v in scope.get("headers", [])}
+
+
+def _request_id(headers: dict[str, bytes]) -> str:
+    """The client's ``X-Request-ID`` if it is sane, else a new one."""
+    rid = headers.get("x-request-id", b"").decode("latin-1")
+    return rid if _REQUEST_ID_RE.match(rid) else uuid.uuid4().hex
+
+
+async def _reply(send, err: ApiError, rid: str, kind: str = "http.response") -> None:
+    """Send ``err`` as a JSON reply (``kind`` "websocket.http.response": the denial of a
+    WebSocket handshake, which carries the request id itself)."""
     body = json.dumps(err.body(rid)).encode()
     hdrs = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
     hdrs += [(k.lower().encode(), v.encode()) for k, v in err.headers.items()]
-    await send({"type": "http.response.start", "status": err.status, "headers": hdrs})
-    await send({"type": "http.response.body", "body": body})
+    if kind != "http.response":
+        hdrs.append((b"x-request-id", rid.encode()))
+    await send({"type": f"{kind}.start", "status": err.status, "headers": hdrs})
+    await send({"type": f"{kind}.body", "body": body})

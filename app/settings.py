@@ -4,24 +4,28 @@ A plain frozen dataclass (no extra dependency). Every variable is optional; a va
 that does not parse stops start-up with a message naming the variable, so a typo in
 a deployment manifest is caught before the first frame arrives.
 
-=============================  ======================  ==========================================
-variable                       default                 meaning
-=============================  ======================  ==========================================
-RODFORCE_API_KEY               (unset: no auth)        key required in ``X-API-Key`` on ``/v1/*``
-RODFORCE_CORS_ORIGINS          (unset: CORS off)       comma-separated allowed origins
-RODFORCE_MAX_BODY_MB           5                       request body limit (413 above it)
-RODFORCE_MAX_NODES             4000                    centerline points per frame / sim nodes
-RODFORCE_MAX_GRID_CANDIDATES   1000                    contact grid candidates per frame
-RODFORCE_MAX_BATCH_FRAMES      500                     frames per batch request
-RODFORCE_MAX_LOADS             10                      loads per simulate request
-RODFORCE_WORKERS               number of CPU cores     solver worker threads
-RODFORCE_QUEUE_SIZE            2 x workers             solves waiting for a worker (503 above)
-RODFORCE_MAX_TIME_LIMIT_MS     5000                    cap (and default) of ``time_limit_ms``
-RODFORCE_RETRY_AFTER_S         1                       ``Retry-After`` sent with a 503
-RODFORCE_LOG_LEVEL             info                    debug, info, warning, error
-RODFORCE_EXAMPLE_FILE          examples/frame_known    request served by ``GET /v1/example``
-                               .json of the checkout
-=============================  ======================  ==========================================
+=================================  ======================  ========================================
+variable                           default                 meaning
+=================================  ======================  ========================================
+RODFORCE_API_KEY                   (unset: no auth)        ``X-API-Key`` required on ``/v1/*``
+RODFORCE_CORS_ORIGINS              (unset: CORS off)       comma-separated allowed origins
+RODFORCE_MAX_BODY_MB               5                       request body limit (413 above it)
+RODFORCE_MAX_NODES                 4000                    centerline points per frame / sim nodes
+RODFORCE_MAX_GRID_CANDIDATES       1000                    contact grid candidates per frame
+RODFORCE_MAX_BATCH_FRAMES          500                     frames per batch request
+RODFORCE_MAX_LOADS                 10                      loads per simulate request
+RODFORCE_WORKERS                   number of CPU cores     solver worker threads
+RODFORCE_QUEUE_SIZE                2 x workers             solves waiting for a worker (503 above)
+RODFORCE_MAX_TIME_LIMIT_MS         5000                    cap (and default) of ``time_limit_ms``
+RODFORCE_RETRY_AFTER_S             1                       ``Retry-After`` sent with a 503
+RODFORCE_LOG_LEVEL                 info                    debug, info, warning, error
+RODFORCE_EXAMPLE_FILE              examples/frame_known    request served by ``GET /v1/example``
+                                   .json of the checkout
+RODFORCE_STREAM_IDLE_S             60                      ``/v1/stream`` closed after this many s
+                                                           without a message
+RODFORCE_STREAM_MAX_MESSAGE_BYTES  the body limit          largest ``/v1/stream`` message (bytes)
+RODFORCE_STREAM_MAX_FRAMES         100000                  frames per ``/v1/stream`` connection
+=================================  ======================  ========================================
 """
 
 from __future__ import annotations
@@ -60,6 +64,9 @@ class Settings:
     retry_after_s: int = 1
     log_level: str = "info"
     example_file: Path = DEFAULT_EXAMPLE
+    stream_idle_s: float = 60.0
+    stream_max_message_bytes: int | None = None  # None: max_body_bytes
+    stream_max_frames: int = 100_000
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:
@@ -77,6 +84,12 @@ class Settings:
             raise bad("max_time_limit_ms", "must be > 0")
         if self.retry_after_s < 0:
             raise bad("retry_after_s", "must be >= 0")
+        if not self.stream_idle_s > 0:
+            raise bad("stream_idle_s", "must be > 0")
+        if self.stream_max_message_bytes is not None and self.stream_max_message_bytes < 1:
+            raise bad("stream_max_message_bytes", "must be >= 1")
+        if self.stream_max_frames < 1:
+            raise bad("stream_max_frames", "must be >= 1")
         if self.log_level not in LOG_LEVELS:
             raise bad("log_level", f"must be one of {', '.join(LOG_LEVELS)}")
         if self.api_key is not None and not self.api_key:
@@ -85,6 +98,12 @@ class Settings:
     @property
     def max_body_bytes(self) -> int:
         return int(self.max_body_mb * 1024 * 1024)
+
+    @property
+    def stream_message_limit(self) -> int:
+        """Largest ``/v1/stream`` message (bytes): its setting, else the body limit."""
+        v = self.stream_max_message_bytes
+        return self.max_body_bytes if v is None else v
 
     @property
     def queue_capacity(self) -> int:
@@ -120,9 +139,10 @@ class Settings:
                 raise ValueError(f"{PREFIX}{name.upper()}: must be {kind}, got {v!r}") from None
 
         for name in ("max_nodes", "max_grid_candidates", "max_batch_frames", "max_loads",
-                     "workers", "queue_size", "retry_after_s"):
+                     "workers", "queue_size", "retry_after_s", "stream_max_message_bytes",
+                     "stream_max_frames"):
             num(name, int)
-        for name in ("max_body_mb", "max_time_limit_ms"):
+        for name in ("max_body_mb", "max_time_limit_ms", "stream_idle_s"):
             num(name, float)
         if (v := env.get(PREFIX + "API_KEY")) is not None:
             kw["api_key"] = v  # not stripped: the key is compared byte for byte

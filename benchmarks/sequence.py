@@ -183,15 +183,22 @@ def main(argv: list[str] | None = None) -> int:
     summary = {m: summarize(rows[m], true_tracks) for m in MODES}
     for m in MODES:
         print(f"| {m} | " + " | ".join(f"{summary[m][c]:.3g}" for c in cols) + " |")
-    print(f"time ratio sequence/single {summary['sequence']['time_ms_p50'] / summary['single']['time_ms_p50']:.2f}, "
-          f"causal/single {summary['causal']['time_ms_p50'] / summary['single']['time_ms_p50']:.2f}")
-    print("\n# count right % by scenario (single / sequence / causal)")
+    base = summary["single"]["time_ms_p50"]
+    print(f"time ratio sequence/single {summary['sequence']['time_ms_p50'] / base:.2f}, "
+          f"causal/single {summary['causal']['time_ms_p50'] / base:.2f}")
+    print("\n# by scenario, single / sequence / causal: count right %, position, relative error")
     for scen, d in by_scen.items():
         cr = [100.0 * sum(r["count_right"] for r in d[m]) / max(sum(r["frames"] for r in d[m]), 1)
               for m in MODES]
         pe = [np.mean(np.concatenate([r["pos"] for r in d[m]] or [[]])) for m in MODES]
+        rel = []
+        for m in MODES:
+            r_ = np.concatenate([r["rel"] for r in d[m]] or [[]])
+            g_ = np.concatenate([r["mag_true"] for r in d[m]] or [[]]) >= 50.0
+            rel.append(100.0 * float(np.mean(r_[g_])) if g_.any() else np.nan)
         print(f"{scen:12s} " + " / ".join(f"{v:5.1f}" for v in cr)
-              + "   position mm " + " / ".join(f"{v:.2f}" for v in pe))
+              + "   position mm " + " / ".join(f"{v:.2f}" for v in pe)
+              + "   rel >= 50 mN % " + " / ".join(f"{v:.1f}" for v in rel))
     return 0
 
 

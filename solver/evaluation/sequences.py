@@ -17,9 +17,10 @@ Scenarios (ranges drawn from the generator; magnitudes log-uniform unless stated
   μ ~ U(0.05, 0.3), u ~ U(0.5, 1), friction positive (inserting) / negative (retracting).
 - ``appearing`` — one steady contact (50–300 mN) plus a weak one absent for the first
   3–5 frames, then growing linearly from 10 mN to U(40, 60) mN at the last frame.
-- ``tip_liftoff`` — a tip contact at s ~ U(0, 3) mm (50–300 mN) falling linearly to 0
-  at frame 6–8 and absent from then on, plus with probability ½ a steady contact
-  (20–300 mN) at least 20 mm proximal to it.
+- ``tip_liftoff`` — a tip contact at s ~ U(0, 3) mm (30–150 mN: a larger force at the
+  tip bends the wire past 60°) falling linearly to 0 at frame 6–8 and absent from then
+  on, plus with probability ½ a steady contact (20–300 mN) at least 20 mm proximal to
+  it.
 - ``weak_third`` — three still contacts, two of 60–400 mN and one of U(15, 30) mN, each
   with ±5 % per-frame jitter.
 - ``close_pair`` — two still contacts 18 mm apart with the same normal sign, 40–200 mN.
@@ -274,7 +275,7 @@ def _draw(scenario: str, rng: np.random.Generator, n: int, dim: int
         fs = _logu(rng, 50, 300) * ones
         tracks = [still(s[j], sg[j] * (fw if j == weak else fs)) for j in range(2)]
     elif scenario == "tip_liftoff":
-        s_tip, m = rng.uniform(0.0, 3.0), _logu(rng, 50, 300)
+        s_tip, m = rng.uniform(0.0, 3.0), _logu(rng, 30, 150)
         fall = max(1, min(int(rng.integers(6, 9)), n - 2))
         tracks = [still(s_tip, sign(1)[0] * m * np.clip(1.0 - f / fall, 0.0, None))]
         if rng.uniform() < 0.5:

@@ -46,7 +46,7 @@ from rodforce.solver.fit.support_fit import fit_support
 from rodforce.solver.methods.common import point_noise_mm, result_from_fit
 from rodforce.solver.methods.global_search import no_force_result
 from rodforce.solver.methods.input_checks import output_notes
-from rodforce.solver.methods.sequence_frames import FrameData, prepare_frame, shift_information
+from rodforce.solver.methods.sequence_frames import FrameData, prepare_frame
 from rodforce.solver.methods.tracks import TrackLinker
 from rodforce.solver.model.grid import grid_for_problem
 from rodforce.solver.problem import Result
@@ -240,14 +240,14 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
             for n, idx in span:
                 other = frames[n]
                 sup = _span_support(choice, frames, n, span)
-                pol, fit = other.polished(sup)
+                pol = other.polished(sup)
                 k = sup.index(idx)
                 s_k = float(pol.s_mm[k])
                 if abs(s_k - other.grid[idx]) > 3.0 * tracking.max_drift_mm_per_frame + 2.0:
                     s_k = float(other.grid[idx])  # polish ran off to another minimum
                 fr.append(other.index)
                 s.append(s_k)
-                w.append(float(shift_information(fit, other.model)[k]))
+                w.append(float(other.shift_information(pol)[k]))
             fr_a, s_a, w_a = np.array(fr), np.array(s), np.array(w)
             a, _ = _trajectory(fr_a, s_a, w_a, fd.index, tracking.max_drift_mm_per_frame)
             rest = fr_a != fd.index
@@ -258,7 +258,7 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
             prior_off.append(0.0 if not np.isfinite(a_ex) else a_ex - a)
         order = np.argsort(s_hat)
         s_hat = np.clip(np.array(s_hat)[order], cs.search_range.lo_mm, cs.search_range.hi_mm)
-        pol, _ = fd.polished(choice.support)
+        pol = fd.polished(choice.support)
         fit = fit_support(model, s_hat, cs.friction, cs.sliding, 25, pol.lin, intervals=False)
         sigma2 = fit.interval_inputs[3]
         prior = (np.array(prior_info)[order] * sigma2, np.array(prior_off)[order])
@@ -326,7 +326,8 @@ class SequenceState:
 
     def push(self, index: int, problem) -> Result:
         t0 = time.perf_counter()
-        fd = prepare_frame(index, problem, self.grid_for(problem))
+        warm = self.window[-1].own_s_mm if self.window else None
+        fd = prepare_frame(index, problem, self.grid_for(problem), warm)
         self.window = (self.window + [fd])[-self.tracking.window_frames:]
         frames = [f for f in self.window if len(f.grid) == len(fd.grid)
                   and np.array_equal(f.grid, fd.grid)]
@@ -380,9 +381,12 @@ def solve_sequence(problems: Iterable, tracking: Tracking, grid_for: Callable | 
             out.append(p if isinstance(p, Exception) else _guard(state.push, i, p))
         return out, state.linker
     prepared: dict[int, FrameData | Exception] = {}
+    warm = None
     for i, p in enumerate(items):
         prepared[i] = p if isinstance(p, Exception) else _guard(
-            lambda i_, p_: prepare_frame(i_, p_, grid_for(p_)), i, p)
+            lambda i_, p_, w_=warm: prepare_frame(i_, p_, grid_for(p_), w_), i, p)
+        if isinstance(prepared[i], FrameData):
+            warm = prepared[i].own_s_mm
     good = [i for i in range(len(items)) if isinstance(prepared[i], FrameData)]
     half = tracking.window_frames // 2
     linker = TrackLinker(tracking.max_drift_mm_per_frame)

@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rodforce.constraints import ConstraintSet
-from rodforce.solver.fit.support_fit import SupportFit, fit_support
 from rodforce.solver.methods.common import point_noise_mm
 from rodforce.solver.methods.estimate import check_grid_size
 from rodforce.solver.methods.global_search import grid_count_tau
@@ -37,7 +36,7 @@ from rodforce.solver.search.bounds import enumerate_unconstrained
 from rodforce.solver.search.polish import Polished, polish
 
 __all__ = ["REUSE_CELLS", "TANGENTIAL_PRIOR_MN", "FrameData", "prepare_frame",
-           "prior_system", "shift_information"]
+           "prior_system"]
 
 REUSE_CELLS = 2
 
@@ -82,6 +81,7 @@ class FrameData:
     costs: dict[int, np.ndarray]
     tau: float
     prep_ms: float
+    own_s_mm: np.ndarray | None = None  # its own best support, polished (mm): a warm start
     _fits: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -125,9 +125,8 @@ class FrameData:
         rng = self.cs.search_range
         return (s >= rng.lo_mm - 1e-9) & (s <= rng.hi_mm + 1e-9)
 
-    def polished(self, support: tuple[int, ...]) -> tuple[Polished, SupportFit | None]:
-        """The support (grid indices) polished off the grid, and the constrained fit at
-        the polished positions (None without forces); cached. A support within
+    def polished(self, support: tuple[int, ...]) -> Polished:
+        """The support (grid indices) polished off the grid; cached. A support within
         :data:`REUSE_CELLS` grid cells of one polished already, force by force, reuses it:
         both polish to the same local optimum, and overlapping windows' paths differ by
         a cell or two."""
@@ -135,30 +134,30 @@ class FrameData:
             if len(key) == len(support) and (not support or max(
                     abs(a - b) for a, b in zip(key, support, strict=True)) <= REUSE_CELLS):
                 return self._fits[key]
-        if support not in self._fits:
-            step = float(np.median(np.diff(self.grid))) if len(self.grid) > 1 else 1.0
-            pol = polish(self.model, self.grid[list(support)], self.cs, step_mm=step)
-            fit = None
-            if len(support):
-                fit = fit_support(self.model, pol.s_mm, self.cs.friction, self.cs.sliding, 5,
-                                  pol.lin, intervals=False)
-            self._fits[support] = (pol, fit)
-        return self._fits[support]
+        step = float(np.median(np.diff(self.grid))) if len(self.grid) > 1 else 1.0
+        pol = polish(self.model, self.grid[list(support)], self.cs, step_mm=step)
+        self.remember(support, pol)
+        return pol
 
+    def remember(self, support: tuple[int, ...], pol: Polished) -> None:
+        self._fits[tuple(int(i) for i in support)] = pol
 
-def shift_information(fit: SupportFit, model: RodModel) -> np.ndarray:
-    """Fisher information (1/mm²) of each contact's position in one frame, the forces
-    and the other positions profiled out: ``1 / (σ² [(XᵀX)⁻¹]_kk)``, ``X = [A, ∂p/∂s]``."""
-    Ar, _, _, sigma2 = fit.interval_inputs
-    K = len(fit.s_mm)
-    J = model.project(model.position_jacobian_s(fit.lin, fit.s_mm, fit.forces_mN))
-    X = np.hstack([Ar, J])
-    try:
-        cov = np.linalg.inv(X.T @ X)
-    except np.linalg.LinAlgError:
-        return np.zeros(K)
-    diag = np.diag(cov)[Ar.shape[1]:]
-    return np.where(diag > 0, 1.0 / (np.maximum(diag, 1e-300) * sigma2), 0.0)
+    def shift_information(self, pol: Polished) -> np.ndarray:
+        """Fisher information (1/mm²) of each polished position in this frame, the
+        forces and the other positions profiled out: ``1 / (σ_f² [(XᵀX)⁻¹]_kk)`` with
+        ``X = [A, ∂p/∂s]`` at the polished fit."""
+        K = len(pol.s_mm)
+        if K == 0 or pol.Ar is None:
+            return np.zeros(K)
+        m = self.model
+        J = m.project(m.position_jacobian_s(pol.lin, pol.s_mm, pol.x_mN.reshape(K, m.dim)))
+        X = np.hstack([pol.Ar, J])
+        try:
+            cov = np.linalg.inv(X.T @ X)
+        except np.linalg.LinAlgError:
+            return np.zeros(K)
+        diag = np.diag(cov)[pol.Ar.shape[1]:]
+        return np.where(diag > 0, 1.0 / (np.maximum(diag, 1e-300) * self.s2_mm2), 0.0)
 
 
 TANGENTIAL_PRIOR_MN = 200.0
@@ -231,14 +230,27 @@ def _grid_costs(model: RodModel, grid: np.ndarray, cs: ConstraintSet, lin=None):
     return ns, {1: c1, 2: c2}, gs
 
 
-def prepare_frame(index: int, problem: Problem, grid: np.ndarray) -> FrameData:
+def _own_support(c: dict, yy_cost: float, s2: float, tau: float) -> tuple[int, ...]:
+    """The frame's own best grid support of up to two forces by the single-frame
+    penalty (``c`` in mm², τ per force)."""
+    options = [((), yy_cost), ((int(np.argmin(c[1])),), float(np.min(c[1])))]
+    if np.isfinite(c[2]).any():
+        ij = np.unravel_index(int(np.argmin(c[2])), c[2].shape)
+        options.append(((int(ij[0]), int(ij[1])), float(c[2][ij])))
+    return min(options, key=lambda o: o[1] / s2 + tau * len(o[0]))[0]
+
+
+def prepare_frame(index: int, problem: Problem, grid: np.ndarray,
+                  warm_s_mm: np.ndarray | None = None) -> FrameData:
     """Check, orient and reduce one frame on the common ``grid`` (M,) mm.
 
     The costs are taken on the shape fitted by the frame's own best support of up to
     two forces, polished and re-linearized (as ``global`` polishes before it counts):
     on the first linearization, the misfit a strong force's linearization leaves (tens
     of σ² on a large bend) is consistent from frame to frame, and the window would
-    pool it into a spurious force.
+    pool it into a spurious force. ``warm_s_mm``, the previous frame's support
+    (:attr:`FrameData.own_s_mm`), is polished first (a warm start: one grid system
+    instead of two while the count stays).
 
     Raises :class:`rodforce.errors.InputError` on bad input, as a single frame would.
     """
@@ -252,22 +264,33 @@ def prepare_frame(index: int, problem: Problem, grid: np.ndarray) -> FrameData:
     cs = ConstraintSet.from_problem(problem, model.cl.length_mm)
     d = model.dim
     rows = model.n * d - model.n_anchor_params
-    ns, c, gs = _grid_costs(model, grid, cs)
-    tau = grid_count_tau(gs, cs)
-    # The frame's own best support (count by the single-frame penalty on the grid).
     s2_0 = max(point_noise_mm(model) ** 2, SIGMA_FLOOR_MM**2)
-    options = [((), ns.yy)] + [((int(np.argmin(c[1])),), float(np.min(c[1])))]
-    if np.isfinite(c[2]).any():
-        ij = np.unravel_index(int(np.argmin(c[2])), c[2].shape)
-        options.append(((int(ij[0]), int(ij[1])), float(c[2][ij])))
-    support = min(options, key=lambda o_: o_[1] / s2_0 + tau * len(o_[0]))[0]
-    fd = FrameData(index, problem, model, o, notes, cs, ns, s2_0, {}, tau, 0.0)
-    if support:
-        pol, _ = fd.polished(support)
+    fd = FrameData(index, problem, model, o, notes, cs, None, s2_0, {}, 0.0, 0.0)
+    lin, size, warm_pol = None, None, None
+    if warm_s_mm is not None and len(warm_s_mm):
+        lo, hi = cs.search_range.lo_mm, cs.search_range.hi_mm
+        warm = np.clip(np.sort(np.asarray(warm_s_mm, float)), lo, hi)
+        if len(warm) < 2 or np.min(np.diff(warm)) >= cs.spacing.min_spacing_mm - 1e-9:
+            step = float(np.median(np.diff(grid))) if len(grid) > 1 else 1.0
+            pol = polish(model, warm, cs, step_mm=step)
+            lin, size, fd.own_s_mm = pol.lin, len(warm), pol.s_mm
+            warm_pol = pol
+    ns, c, gs = _grid_costs(model, grid, cs, lin)
+    fd.gs = ns
+    tau = grid_count_tau(gs, cs)
+    support = _own_support(c, ns.yy, s2_0, tau)
+    if warm_pol is not None:
+        fd.remember(tuple(int(i) for i in np.searchsorted(grid, warm_pol.s_mm).clip(
+            0, len(grid) - 1)), warm_pol)
+    if support and len(support) != size:
+        pol = fd.polished(support)
         ns, c, gs = _grid_costs(model, grid, cs, pol.lin)
+        fd.own_s_mm = pol.s_mm
+    elif not support:
+        fd.own_s_mm = np.zeros(0)
     best_pair = float(np.min(c[2])) if np.isfinite(c[2]).any() else float(np.min(c[1]))
     s2 = max(s2_0, best_pair / max(rows - 2 * (d + 1), 1))
-    fd.gs, fd.s2_mm2 = ns, s2
+    fd.gs, fd.s2_mm2, fd.tau = ns, s2, tau
     fd.costs = {0: np.array(ns.yy / s2), 1: c[1] / s2, 2: c[2] / s2}
     fd.prep_ms = (time.perf_counter() - t0) * 1e3
     return fd

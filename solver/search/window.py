@@ -25,7 +25,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 __all__ = ["Path", "best_path", "best_span", "running_min"]
 
@@ -37,17 +36,23 @@ def running_min(v: np.ndarray, reach: int, axis: int) -> tuple[np.ndarray, np.nd
     -------
     m : ndarray, shape of v
     offset : ndarray of int, shape of v
-        ``argmin − i``, in ``[−reach, reach]``.
+        ``argmin − i``, in ``[−reach, reach]`` (the nearest on ties).
     """
-    if reach <= 0:
-        return v.copy(), np.zeros(v.shape, dtype=np.int64)
-    pad = [(0, 0)] * v.ndim
-    pad[axis] = (reach, reach)
-    p = np.pad(v, pad, constant_values=np.inf)
-    win = sliding_window_view(p, 2 * reach + 1, axis=axis)  # (..., 2r+1) on the last axis
-    arg = np.argmin(win, axis=-1)
-    m = np.take_along_axis(win, arg[..., None], axis=-1)[..., 0]
-    return m, arg - reach
+    m = np.array(v, dtype=float)
+    off = np.zeros(m.shape, dtype=np.int64)
+    n = m.shape[axis]
+    for o in range(1, min(reach, n - 1) + 1):
+        for sign in (1, -1):
+            # m[i] vs v[i + sign*o], where it exists
+            dst = [slice(None)] * m.ndim
+            src = [slice(None)] * m.ndim
+            dst[axis] = slice(0, n - o) if sign > 0 else slice(o, n)
+            src[axis] = slice(o, n) if sign > 0 else slice(0, n - o)
+            dst_t, src_t = tuple(dst), tuple(src)
+            better = v[src_t] < m[dst_t]
+            m[dst_t] = np.where(better, v[src_t], m[dst_t])
+            off[dst_t] = np.where(better, sign * o, off[dst_t])
+    return m, off
 
 
 @dataclass

@@ -87,3 +87,108 @@ def test_estimated_positions_show_their_interval(cases):
         assert np.allclose(seg[[0, -1], 0], ends)
         length = np.sum(np.linalg.norm(np.diff(seg, axis=0), axis=1))
         assert abs(length - (hi - lo)) < 0.02 * (hi - lo) + 0.05  # arclength ≈ hi − lo
+
+
+# -- sequences ----------------------------------------------------------------------------
+def _force(track_id: int, s: float, mag: float, ranges: bool = True) -> dict:
+    return {"track_id": track_id, "s_mm": s, "magnitude_mN": mag, "ci95_mN": 5.0,
+            "ci95_range_mN": [mag - 4.0, mag + 6.0] if ranges else None,
+            "s_ci95_range_mm": [s - 1.0, s + 1.5] if ranges else None,
+            "position_mm": [0.0, 0.0], "force_mN": [0.0, mag]}
+
+
+def _sequence_reply() -> dict:
+    """Two tracks over 6 frames: track 2 absent in frame 2, frame 3 not solved; track 1
+    from a known-position method in the last frame (no intervals)."""
+    frames = []
+    for i in range(6):
+        base = {"index": i, "id": f"f{i}", "t_s": i / 15}
+        if i == 3:
+            frames.append({**base, "error": {"error": "invalid_request", "message": "x",
+                                             "errors": [], "request_id": None}})
+            continue
+        forces = [_force(1, 40.0 + 0.2 * i, 50.0 + i, ranges=i != 5)]
+        if i != 2:
+            forces.append(_force(2, 110.0 - 0.3 * i, 90.0 + 2 * i))
+        frames.append({**base, "forces": forces, "solver": {"method": "sequence"}})
+    tracks = [{"track_id": t} for t in (1, 2)]
+    return {"frames": frames, "tracks": tracks, "succeeded": 5, "failed": 1, "time_ms": 1.0}
+
+
+def test_sequence_figure_draws_one_line_per_track_with_bands():
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import to_hex
+
+    from rodforce.app.plot import OKABE_ITO, sequence_figure, track_color
+
+    fig = sequence_figure(_sequence_reply())
+    try:
+        ax_f, ax_s = fig.axes[:2]
+        for ax in (ax_f, ax_s):
+            lines = [ln for ln in ax.get_lines() if (ln.get_gid() or "").startswith("track-")]
+            assert sorted(ln.get_gid() for ln in lines) == ["track-1", "track-2"]
+            assert sorted(ln.get_label() for ln in lines) == ["track 1", "track 2"]
+            for ln in lines:
+                tid = int(ln.get_gid().split("-")[1])
+                assert to_hex(ln.get_color()) == to_hex(track_color(tid)) == \
+                    OKABE_ITO[tid - 1].lower()
+            # a line breaks where its track is absent (track 2 in frame 2) and at the
+            # unsolved frame 3: one gap in each
+            for ln in lines:
+                x = np.asarray(ln.get_xdata(), float)
+                assert int(np.isnan(x).sum()) == 1
+                assert len(x) == {"track-1": 6, "track-2": 5}[ln.get_gid()]
+            bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
+            assert len(bands) == 2  # one 95 % band per track
+            # the unsolved frame is marked at its time
+            marks = [ln for ln in ax.get_lines() if ln.get_label() == "frame not solved"]
+            assert len(marks) == 1 and marks[0].get_xdata()[0] == pytest.approx(3 / 15)
+        t1 = next(ln for ln in ax_f.get_lines() if ln.get_gid() == "track-1")
+        assert list(t1.get_xdata()[:3]) == pytest.approx([0.0, 1 / 15, 2 / 15])
+        assert ax_s.get_xlabel() == "time t (s)"
+        assert "(mN)" in ax_f.get_ylabel() and "(mm)" in ax_s.get_ylabel()
+        title = fig._suptitle.get_text()
+        assert "6 frames" in title and "2 tracked contacts" in title and "1 frame not" in title
+    finally:
+        plt.close(fig)
+
+    # without t_s the x axis is the frame index
+    reply = _sequence_reply()
+    for f in reply["frames"]:
+        f["t_s"] = None
+    fig = sequence_figure(reply)
+    try:
+        assert fig.axes[1].get_xlabel() == "frame index"
+        t1 = next(ln for ln in fig.axes[0].get_lines() if ln.get_gid() == "track-1")
+        assert list(t1.get_xdata()[:3]) == [0.0, 1.0, 2.0]
+    finally:
+        plt.close(fig)
+
+
+def test_track_colours_are_stable_and_colour_blind_safe():
+    from rodforce.app.plot import OKABE_ITO, track_color
+
+    assert len(set(OKABE_ITO)) == 8
+    assert [track_color(t) for t in (1, 2, 9)] == [OKABE_ITO[0], OKABE_ITO[1], OKABE_ITO[0]]
+
+
+def test_cli_plot_of_a_sequence_reply_and_request(tmp_path, capsys):
+    reply_file, out = tmp_path / "reply.json", tmp_path / "reply.png"
+    reply_file.write_text(json.dumps(_sequence_reply()))
+    assert cli_main(["plot", str(reply_file), "-o", str(out)]) == 0
+    assert str(out) in capsys.readouterr().out
+    img = mpimg.imread(out)
+    assert out.stat().st_size > 20_000 and img.shape[1] >= 900
+    assert float(img[..., :3].std()) > 0.02
+
+    # a request is tracked first (as rodforce track does), then drawn
+    from rodforce.solver.evaluation.sequences import make_sequences
+
+    seq = make_sequences(13, 1, "held_pushed", n_frames=4)[0]
+    req = seq.to_request(seq.noisy_frames(np.random.default_rng(13)),
+                         tracking={"window_frames": 2})
+    src, png = tmp_path / "sequence.json", tmp_path / "sequence.png"
+    src.write_text(json.dumps(req))
+    assert cli_main(["plot", str(src), "-o", str(png)]) == 0
+    assert png.exists() and png.stat().st_size > 20_000
