@@ -333,6 +333,11 @@ class FitOut(BaseModel):
         "or the last)")
     point_order_source: Literal["request", "data"] | None = Field(
         None, description="'request': centerline.order said so; 'data': order auto decided")
+    shape_mm: list[list[float]] | None = Field(
+        None, description="The fitted shape, for drawing: up to 101 points (mm, the input's "
+        "frame) from the tip to the base")
+    shape_s_mm: list[float] | None = Field(None, description="Arclength of each shape_mm point "
+                                           "from the tip (mm)")
 
 
 class SolverOut(BaseModel):

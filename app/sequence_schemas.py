@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, Field, SkipValidation
+from pydantic import BaseModel, Field, SkipValidation, StrictBool
 
 from rodforce.app.schemas import (
     Centerline,
@@ -23,7 +23,7 @@ class Tracking(Strict):
 
     window_frames: Count = Field(8, ge=1, le=MAX_WINDOW_FRAMES,
                                  description="Frames pooled for each frame (1: each alone)")
-    causal: bool = Field(False, description="Use only the current and earlier frames (what "
+    causal: StrictBool = Field(False, description="Use only the current and earlier frames (what "
                          "/v1/stream gives); false: a window centred on each frame")
     max_drift_mm_per_frame: Finite = Field(
         2.0, ge=0, le=50, description="How far a contact may move along the wire between "

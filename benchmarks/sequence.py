@@ -154,14 +154,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--verbose", action="store_true", help="print each sequence's counts")
     args = ap.parse_args(argv)
     client = _client()
-    rng = np.random.default_rng(args.seed)
     rows: dict[str, list[tuple[str, dict]]] = {m: [] for m in MODES}
     true_tracks: dict[int, int] = {}
     by_scen: dict[str, dict[str, list]] = {}
     t0 = time.perf_counter()
     for scen in args.scenarios.split(","):
-        for seq in make_sequences(args.seed + 101 * SCENARIOS.index(scen), args.per_scenario, scen,
-                                  n_frames=args.frames):
+        k = SCENARIOS.index(scen)
+        for j, seq in enumerate(make_sequences(args.seed + 101 * k, args.per_scenario, scen,
+                                               n_frames=args.frames)):
+            # noise of its own per sequence: a subset of scenarios sees the same frames
+            rng = np.random.default_rng([args.seed, k, j])
             pts = seq.noisy_frames(rng, noise=args.noise, sigma_mm=0.1)
             if args.noise == "smooth":
                 pts = [p + rng.normal(0.0, 0.1, p.shape) for p in pts]

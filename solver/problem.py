@@ -227,6 +227,18 @@ class Result:
     point_order: str | None = None  # the order the input points were taken in
     point_order_source: str | None = None  # "request" or "data"
 
+    SHAPE_POINTS = 101
+
+    def _shape(self) -> dict:
+        """The fitted shape for drawing: at most :attr:`SHAPE_POINTS` of the fitted points
+        (mm, the input's frame), evenly spaced in s from the tip, with their s (mm)."""
+        if self.fitted_points_mm is None or self.s_nodes_mm is None:
+            return {}
+        n = len(self.s_nodes_mm)
+        idx = np.unique(np.linspace(0, n - 1, min(n, self.SHAPE_POINTS)).round().astype(int))
+        return {"shape_mm": [[_number(v) for v in p] for p in self.fitted_points_mm[idx]],
+                "shape_s_mm": [_number(v) for v in self.s_nodes_mm[idx]]}
+
     def to_dict(self) -> dict:
         """The reply (``EstimateResponse``): numbers rounded by :func:`_number`, force
         values below 1e-9 of the largest force set to 0."""
@@ -256,6 +268,7 @@ class Result:
                 else _number(self.point_noise_mm),
                 "point_order": self.point_order,
                 "point_order_source": self.point_order_source,
+                **self._shape(),
             },
             "solver": solver,
             "warnings": list(self.warnings),

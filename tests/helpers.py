@@ -135,3 +135,11 @@ def report(name: str, summ) -> None:
     print(f"{name}: count right {100 * summ.count_right_rate:.0f} %, position "
           f"{summ.mean_position_error():.2f} mm, rel >= 50 mN {summ.mean_relative_pct(50):.1f} %"
           f", |F| error {summ.mean_magnitude_error():.1f} mN over {len(summ.frames)} frames")
+
+
+def problem_of_request(req: dict, index: int):
+    """Frame ``index`` of a sequence request (dict) as a solver problem."""
+    from rodforce.app.schemas import EstimateRequest
+
+    shared = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
+    return EstimateRequest(**shared, centerline=req["frames"][index]["centerline"]).to_problem()

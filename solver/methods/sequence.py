@@ -176,19 +176,28 @@ THREE_FORCE_SWEEPS = 2
 def _three_force_path(frames: list[FrameData], pair: np.ndarray, reach: list[int]
                       ) -> tuple[np.ndarray, np.ndarray]:
     """A path of three forces: the best third given the pair's path, then each force's
-    path again given the other two (:data:`THREE_FORCE_SWEEPS` sweeps of coordinate
-    descent; each step is an exact path, so the window cost never rises)."""
+    path again given the other two, and each pair's given the third
+    (:data:`THREE_FORCE_SWEEPS` sweeps of block coordinate descent; each step is an
+    exact path, so the window cost never rises). Moving one force at a time left two
+    forces of a weak-third frame 10 mm off where the pair moved together found them."""
     W = len(frames)
     third = best_path([f.third_costs(*pair[n]) for n, f in enumerate(frames)], reach)
     path = np.sort(np.hstack([pair, third.supports]), axis=1)
     full = third.frame_costs
     for _ in range(THREE_FORCE_SWEEPS):
         moved = False
-        for k in range(3):
+        for k in range(3):  # one force's path given the other two
             rest = np.delete(path, k, axis=1)
             p = best_path([f.third_costs(*rest[n]) for n, f in enumerate(frames)], reach)
             if p.cost < float(np.sum(full)) - 1e-9:
                 path = np.sort(np.hstack([rest, p.supports]), axis=1)
+                full, moved = p.frame_costs, True
+        for k in range(3):  # two forces' paths given the third: they move together
+            keep = path[:, k]
+            p = best_path([f.pair_costs_given(int(keep[n])) for n, f in enumerate(frames)],
+                          reach)
+            if p.cost < float(np.sum(full)) - 1e-9:
+                path = np.sort(np.hstack([keep[:, None], p.supports]), axis=1)
                 full, moved = p.frame_costs, True
         if not moved:
             break
@@ -209,13 +218,23 @@ def _without(fd: FrameData, support: np.ndarray, k: int) -> float:
 
 def _trajectory(frames_f: np.ndarray, s: np.ndarray, w: np.ndarray, t: int,
                 drift: float) -> tuple[float, float]:
-    """Weighted straight-line fit ``s = a + b (f − t)``, ``|b| ≤ drift``: ``(a, var a)``."""
+    """Weighted straight-line fit ``s = a + b (f − t)``, ``|b| ≤ drift``: ``(a, var a)``.
+
+    ``var a`` is scaled by the Birge ratio ``max(1, χ²/dof)`` of the fit: the frames'
+    positions scatter more than their noise says when the errors are not independent
+    from frame to frame (a smooth segmentation error, a model error that moves with the
+    shape), and the pooled interval must not claim more than the scatter shows.
+
+    A slope kept only when significant was tried: contacts held still gained little,
+    and weak contacts advanced 1 mm a frame lost their motion (position error
+    0.57 → 1.11 mm on the benchmark's ``advancing`` sequences).
+    """
     x = frames_f - t
     if len(s) == 0 or np.sum(w) <= 0:
         return np.nan, np.inf
     if len(s) < 3 or np.sum(w * x**2) <= 0:
         a = float(np.sum(w * s) / np.sum(w))
-        return a, 1.0 / float(np.sum(w))
+        return a, _birge(s - a, w, 1) / float(np.sum(w))
     P = np.array([[np.sum(w), np.sum(w * x)], [np.sum(w * x), np.sum(w * x**2)]])
     a, b = np.linalg.solve(P, [np.sum(w * s), np.sum(w * x * s)])
     var = float(np.linalg.inv(P)[0, 0])
@@ -223,7 +242,13 @@ def _trajectory(frames_f: np.ndarray, s: np.ndarray, w: np.ndarray, t: int,
         b = math.copysign(drift, b)
         a = float(np.sum(w * (s - b * x)) / np.sum(w))
         var = 1.0 / float(np.sum(w))
-    return float(a), var
+    return float(a), var * _birge(s - a - b * x, w, 2)
+
+
+def _birge(residual: np.ndarray, w: np.ndarray, params: int) -> float:
+    """``max(1, Σ w r² / (n − params))``; 1 when there is no degree of freedom left."""
+    dof = len(residual) - params
+    return max(1.0, float(np.sum(w * residual**2)) / dof) if dof > 0 else 1.0
 
 
 def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,

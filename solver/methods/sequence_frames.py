@@ -117,6 +117,31 @@ class FrameData:
         out[ok] = np.maximum(gs.yy - np.sum(gsub * x, axis=1), 0.0) / self.s2_mm2
         return out
 
+    def pair_costs_given(self, k: int) -> np.ndarray:
+        """``c_f({i, j, k})`` for every pair (i, j), i < j, with the force at candidate k
+        fixed (M, M); ``inf`` where the spacing (to k too) or the range forbids it. The
+        pair enumeration on the system with k's block eliminated (Schur complement)."""
+        gs, d = self.gs, self.gs.dim
+        grid = gs.s_mm
+        blk = np.arange(k * d, (k + 1) * d)
+        Hk = gs.H[:, blk]
+        try:
+            Wk = np.linalg.inv(gs.H[np.ix_(blk, blk)])
+        except np.linalg.LinAlgError:
+            return np.full((len(grid), len(grid)), np.inf)
+        H = gs.H - Hk @ Wk @ Hk.T
+        g = gs.g - Hk @ (Wk @ gs.g[blk])
+        yy = gs.yy - float(gs.g[blk] @ Wk @ gs.g[blk])
+        en = enumerate_unconstrained(H, g, yy, grid, d, (2,), self.cs.spacing.min_spacing_mm)
+        sys_k = PriorSystem(grid, d, H, g, yy)
+        i, j = en[2].supports.T
+        c = np.full((len(grid), len(grid)), np.inf)
+        c[i, j] = _exact(sys_k, en[2].supports, en[2].rss)
+        bad = ~self._allowed() | (np.abs(grid - grid[k]) < self._gap())
+        c[bad, :] = np.inf
+        c[:, bad] = np.inf
+        return np.maximum(c, 0.0) / self.s2_mm2
+
     def _gap(self) -> float:
         return self.cs.spacing.min_spacing_mm - 1e-9
 
@@ -144,19 +169,27 @@ class FrameData:
 
     def shift_information(self, pol: Polished) -> np.ndarray:
         """Fisher information (1/mm²) of each polished position in this frame, the
-        forces and the other positions profiled out: ``1 / (σ_f² [(XᵀX)⁻¹]_kk)`` with
-        ``X = [A, ∂p/∂s]`` at the polished fit."""
+        forces' normal parts and the other positions profiled out:
+        ``1 / (σ_f² [(XᵀX)⁻¹]_kk)`` with ``X = [A N, ∂p/∂s]`` at the polished fit."""
         K = len(pol.s_mm)
         if K == 0 or pol.Ar is None:
             return np.zeros(K)
-        m = self.model
-        J = m.project(m.position_jacobian_s(pol.lin, pol.s_mm, pol.x_mN.reshape(K, m.dim)))
-        X = np.hstack([pol.Ar, J])
+        m, d = self.model, self.model.dim
+        J = m.project(m.position_jacobian_s(pol.lin, pol.s_mm, pol.x_mN.reshape(K, d)))
+        # Normal parts only: the friction cone pins the tangential part, which otherwise
+        # trades against the position and understates what a frame knows of it ~5x
+        # (see rodforce.solver.uncertainty.positions).
+        t = m.tangents_at(pol.lin, pol.s_mm)
+        cols = []
+        for k in range(K):
+            basis = np.linalg.svd(np.eye(d) - np.outer(t[k], t[k]))[0][:, :d - 1]
+            cols.append(pol.Ar[:, k * d:(k + 1) * d] @ basis)
+        X = np.hstack(cols + [J])
         try:
             cov = np.linalg.inv(X.T @ X)
         except np.linalg.LinAlgError:
             return np.zeros(K)
-        diag = np.diag(cov)[pol.Ar.shape[1]:]
+        diag = np.diag(cov)[K * (d - 1):]
         return np.where(diag > 0, 1.0 / (np.maximum(diag, 1e-300) * self.s2_mm2), 0.0)
 
 

@@ -1,0 +1,74 @@
+"""POST /v1/estimate/sequence: the reply's shape, errors by frame, tracks."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from rodforce.solver.evaluation.sequences import make_sequences
+from tests.helpers import fields_of
+
+
+@pytest.fixture(scope="module")
+def recording() -> dict:
+    seq = make_sequences(1, 1, "held_pushed", n_frames=5)[0]
+    return seq.to_request(seq.noisy_frames(np.random.default_rng(0)),
+                          tracking={"window_frames": 4})
+
+
+def test_sequence_reply_has_frames_with_track_ids_and_tracks(client, recording):
+    r = client.post("/v1/estimate/sequence", json=recording)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert [f["id"] for f in body["frames"]] == [f["id"] for f in recording["frames"]]
+    assert body["succeeded"] == 5 and body["failed"] == 0
+    ids = {f["track_id"] for fr in body["frames"] for f in fr["forces"]}
+    assert ids == {t["track_id"] for t in body["tracks"]} and len(ids) == 2
+    first = body["frames"][0]
+    assert first["solver"]["method"] == "sequence"
+    assert first["solver"]["certificate"]["causal"] is False
+    assert len(first["fit"]["shape_mm"]) > 50  # the fitted shape, for drawing
+    for t in body["tracks"]:
+        assert (t["first_frame"], t["last_frame"], t["frames_seen"]) == ("f00", "f04", 5)
+
+
+def test_a_bad_frame_gets_its_own_error_and_the_rest_are_solved(client, recording):
+    req = copy.deepcopy(recording)
+    req["frames"][2]["centerline"]["points"] = [[0.0, 0.0]]
+    body = client.post("/v1/estimate/sequence", json=req).json()
+    bad = body["frames"][2]
+    assert bad["id"] == "f02" and "error" in bad
+    assert fields_of(bad["error"]) == ["frames[2].centerline.points"]
+    assert body["failed"] == 1 and all("forces" in f for i, f in enumerate(body["frames"])
+                                       if i != 2)
+
+
+@pytest.mark.parametrize("tracking,field", [
+    ({"window_frames": 0}, "tracking.window_frames"),
+    ({"window_frames": 2.5}, "tracking.window_frames"),
+    ({"max_drift_mm_per_frame": -1}, "tracking.max_drift_mm_per_frame"),
+    ({"causal": "yes"}, "tracking.causal"),
+    ({"lag": 3}, "tracking.lag"),
+])
+def test_bad_tracking_is_a_422_naming_the_field(client, recording, tracking, field):
+    req = {**recording, "tracking": tracking}
+    r = client.post("/v1/estimate/sequence", json=req)
+    assert r.status_code == 422
+    assert field in fields_of(r.json())
+
+
+def test_no_frames_is_a_422(client, recording):
+    r = client.post("/v1/estimate/sequence", json={**recording, "frames": []})
+    assert r.status_code == 422 and "frames" in fields_of(r.json())
+
+
+def test_known_positions_number_the_tracks_by_position(client, recording):
+    req = copy.deepcopy(recording)
+    req["method"] = "known"
+    req["contacts"] = {"known_positions_mm": [43.0, 112.0]}
+    body = client.post("/v1/estimate/sequence", json=req).json()
+    for fr in body["frames"]:
+        assert [f["track_id"] for f in fr["forces"]] == [1, 2]
+        assert any("solves each frame alone" in w for w in fr["warnings"])
