@@ -364,15 +364,12 @@ class SequenceState:
 
 def earlier(choice: WindowChoice, frames: list[FrameData], target: int) -> list:
     """Per force of the target (in order of ``s``), where the window places the same
-    contact in the latest earlier frame of its span: ``(frame index, s_mm)`` or None."""
-    out = []
-    for span in choice.spans:
-        before = [(n, idx) for n, idx in span if n < target]
-        out.append(None if not before else
-                   (frames[before[-1][0]].index, float(frames[target].grid[before[-1][1]])))
+    contact in the earlier frames of its span: ``{frame index: s_mm}``."""
+    grid = frames[target].grid
+    out = [{frames[n].index: float(grid[idx]) for n, idx in span if n < target}
+           for span in choice.spans]
     # the result's forces are sorted by s; the spans follow the support's order
-    order = np.argsort([frames[target].grid[dict(sp)[target]] for sp in choice.spans],
-                       kind="stable")
+    order = np.argsort([grid[dict(sp)[target]] for sp in choice.spans], kind="stable")
     return [out[k] for k in order]
 
 

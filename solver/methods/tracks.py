@@ -37,6 +37,8 @@ class Track:
     s_mm: list[float] = field(default_factory=list)
     side: list[float] = field(default_factory=list)  # 2D: sign of the normal part
     magnitude_mN: list[float] = field(default_factory=list)
+    # where the estimator placed it in the frames up to its last one (frame -> s_mm)
+    path: dict[int, float] = field(default_factory=dict)
 
     @property
     def last_frame(self) -> int:
@@ -62,16 +64,18 @@ class TrackLinker:
         """Track ids (K,) for the forces of frame ``frame`` at arclengths ``s_mm`` (K,),
         pushing to ``side`` (K,) (2D: sign of the normal part; 0 in 3D).
 
-        ``earlier`` (K,), optional: per force ``(frame f, s_f)``, where the estimator
-        itself placed the same contact in an earlier frame f (a window of frames), or
-        None. A track last seen in frame f may then be matched on ``|s_f − its s|`` up to
-        :data:`WINDOW_GATE_MM`, which holds when a weak contact's estimate moves by more
-        than the drift gate from frame to frame.
+        ``earlier`` (K,), optional: per force a ``{frame: s_mm}`` of where the estimator
+        itself placed the same contact in earlier frames (a window of frames), or None.
+        A track whose own placements share frames with it is then matched on the median
+        distance over those frames, up to :data:`WINDOW_GATE_MM`: that holds when a weak
+        contact's estimate moves by more than the drift gate from frame to frame, since
+        both windows saw the same frames.
         """
         s_mm = np.asarray(s_mm, dtype=float)
         live = [t for t in self.tracks if frame - t.last_frame <= MEMORY_FRAMES
                 and t.last_frame < frame]
         ids = [0] * len(s_mm)
+        earlier = earlier or [None] * len(s_mm)
         if live and len(s_mm):
             cost = np.full((len(s_mm), len(live)), np.inf)
             for j, t in enumerate(live):
@@ -79,9 +83,10 @@ class TrackLinker:
                 dist = np.abs(s_mm - t.s_mm[-1])
                 same_side = (side * t.side[-1]) >= 0
                 ok = (dist <= gate) & same_side
-                for k, e in enumerate(earlier or []):
-                    if e is not None and e[0] == t.last_frame and same_side[k]:
-                        d_e = abs(e[1] - t.s_mm[-1])
+                for k, e in enumerate(earlier):
+                    shared = sorted(set(e or {}) & set(t.path))
+                    if shared and same_side[k]:
+                        d_e = float(np.median([abs(e[f] - t.path[f]) for f in shared]))
                         if d_e <= WINDOW_GATE_MM:
                             ok[k], dist[k] = True, min(d_e, dist[k])
                 cost[ok, j] = dist[ok]
@@ -101,6 +106,7 @@ class TrackLinker:
             track.s_mm.append(float(s_mm[k]))
             track.side.append(float(side[k]))
             track.magnitude_mN.append(float(magnitude_mN[k]))
+            track.path = {**(earlier[k] or {}), frame: float(s_mm[k])}
         return ids
 
     def _by_id(self, track_id: int) -> Track:

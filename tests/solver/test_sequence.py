@@ -129,5 +129,5 @@ def test_linker_gates_by_drift_side_and_memory():
     d = lk.link(9, np.array([80.0]), np.array([-1.0]), np.array([60.0]))  # too long unseen
     assert d[0] not in a
     e = lk.link(10, np.array([89.0]), np.array([-1.0]), np.array([60.0]),
-                earlier=[(9, 81.0)])  # the window places it near the last track
+                earlier=[{9: 81.0}])  # the window places it near the last track
     assert e == d
