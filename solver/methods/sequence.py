@@ -109,13 +109,41 @@ def _reach(frames: list[FrameData], drift_mm: float) -> list[int]:
             for a, b in zip(frames[:-1], frames[1:], strict=True)]
 
 
-def decide(frames: list[FrameData], target: int, drift_mm: float) -> WindowChoice:
+def decide(frames: list[FrameData], target: int, drift_mm: float,
+           cache: dict | None = None) -> WindowChoice:
     """Count and support of ``frames[target]`` from its window ``frames`` (time order).
 
     Up to two forces: the exact birth-and-death path
     (:func:`~rodforce.solver.search.window.best_track_path`); three: the three-force path
-    with each force's span, taken when its score is lower.
+    with each force's span, taken when its score is lower. ``cache`` keeps the paths of
+    a window for the other targets of the same window (a recording's first and last
+    frames share one).
     """
+    key = tuple(f.index for f in frames)
+    if cache is not None and key in cache:
+        options = cache[key]
+    else:
+        options = _window_options(frames, target, drift_mm)
+        if cache is not None:
+            cache[key] = options
+    W = len(frames)
+    fd_t = frames[target]
+    k_min = fd_t.cs.count.k_min
+    usable = {k: v for k, v in options.items() if len(v[2][target]) >= k_min}
+    if not usable:
+        raise InputError("contacts", "no support satisfies the count, spacing and range "
+                         "constraints in this window")
+    best = min(usable, key=lambda k: usable[k][0])
+    _, supports, labels = usable[best]
+    present = labels[target]
+    spans = [[(n, int(supports[n][labels[n].index(lab)])) for n in range(W)
+              if lab in labels[n]] for lab in present]
+    return WindowChoice(tuple(int(i) for i in supports[target]), spans,
+                        {k: v[0] for k, v in usable.items()}, len(present))
+
+
+def _window_options(frames: list[FrameData], target: int, drift_mm: float) -> dict:
+    """The window's candidate explanations: ``{name: (score, supports, labels)}``."""
     fd_t = frames[target]
     k_min = fd_t.cs.count.k_min
     k_max = min(fd_t.cs.count.k_max, MAX_POOLED_FORCES)
@@ -125,7 +153,6 @@ def decide(frames: list[FrameData], target: int, drift_mm: float) -> WindowChoic
     r = max(reach, default=0)
     kappa = float(chi2.isf(0.1 / (2 * r + 1), fd_t.gs.dim - 0.5))
     tau = fd_t.tau
-    W = len(frames)
     options: dict[str, tuple[float, list, list]] = {}
     if k_min <= 2:
         tp = best_track_path([float(f.costs[0]) for f in frames], [f.costs[1] for f in frames],
@@ -135,18 +162,9 @@ def decide(frames: list[FrameData], target: int, drift_mm: float) -> WindowChoic
             options["0-2"] = (tp.cost, tp.supports, tp.labels)
     if k_max >= 3:
         three = _three_force_option(frames, reach, kappa, tau)
-        if three is not None and sum(1 for _ in three[2][target]) >= k_min:
+        if three is not None:
             options["3"] = three
-    if not options:
-        raise InputError("contacts", "no support satisfies the count, spacing and range "
-                         "constraints in this window")
-    best = min(options, key=lambda k: options[k][0])
-    _, supports, labels = options[best]
-    present = labels[target]
-    spans = [[(n, int(supports[n][labels[n].index(lab)])) for n in range(W)
-              if lab in labels[n]] for lab in present]
-    return WindowChoice(tuple(int(i) for i in supports[target]), spans,
-                        {k: v[0] for k, v in options.items()}, len(present))
+    return options
 
 
 def _three_force_option(frames, reach, kappa, tau) -> tuple[float, list, list] | None:
@@ -412,6 +430,7 @@ def solve_sequence(problems: Iterable, tracking: Tracking, grid_for: Callable | 
     good = [i for i in range(len(items)) if isinstance(prepared[i], FrameData)]
     half = tracking.window_frames // 2
     linker = TrackLinker(tracking.max_drift_mm_per_frame)
+    windows: dict = {}
     out = []
     for i in range(len(items)):
         fd = prepared[i]
@@ -426,7 +445,7 @@ def solve_sequence(problems: Iterable, tracking: Tracking, grid_for: Callable | 
         target = frames.index(fd)
 
         def run(frames=frames, target=target, t0=t0) -> Result:
-            choice = decide(frames, target, tracking.max_drift_mm_per_frame)
+            choice = decide(frames, target, tracking.max_drift_mm_per_frame, windows)
             res = finish_frame(frames, target, choice, tracking, t0)
             res.certificate["_earlier"] = earlier(choice, frames, target)
             return res

@@ -34,6 +34,7 @@ from rodforce.solver.model.rod import RodModel
 from rodforce.solver.problem import Problem
 from rodforce.solver.search.bounds import enumerate_unconstrained
 from rodforce.solver.search.polish import Polished, polish
+from rodforce.solver.uncertainty.intervals import correlation_factor
 
 __all__ = ["REUSE_CELLS", "TANGENTIAL_PRIOR_MN", "FrameData", "prepare_frame",
            "prior_system"]
@@ -83,6 +84,7 @@ class FrameData:
     prep_ms: float
     own_s_mm: np.ndarray | None = None  # its own best support, polished (mm): a warm start
     _fits: dict = field(default_factory=dict, repr=False)
+    _info: dict = field(default_factory=dict, repr=False)
 
     @property
     def grid(self) -> np.ndarray:
@@ -170,10 +172,19 @@ class FrameData:
     def shift_information(self, pol: Polished) -> np.ndarray:
         """Fisher information (1/mm²) of each polished position in this frame, the
         forces' normal parts and the other positions profiled out:
-        ``1 / (σ_f² [(XᵀX)⁻¹]_kk)`` with ``X = [A N, ∂p/∂s]`` at the polished fit."""
+        ``1 / (c σ_f² [(XᵀX)⁻¹]_kk)`` with ``X = [A N, ∂p/∂s]`` at the polished fit and
+        c the correlation factor of its residual
+        (:func:`rodforce.solver.uncertainty.intervals.correlation_factor`)."""
         K = len(pol.s_mm)
         if K == 0 or pol.Ar is None:
             return np.zeros(K)
+        key = id(pol)
+        if key not in self._info:
+            self._info[key] = (pol, self._shift_information(pol))  # pol kept: ids stay
+        return self._info[key][1]
+
+    def _shift_information(self, pol: Polished) -> np.ndarray:
+        K = len(pol.s_mm)
         m, d = self.model, self.model.dim
         J = m.project(m.position_jacobian_s(pol.lin, pol.s_mm, pol.x_mN.reshape(K, d)))
         # Normal parts only: the friction cone pins the tangential part, which otherwise
@@ -190,7 +201,13 @@ class FrameData:
         except np.linalg.LinAlgError:
             return np.zeros(K)
         diag = np.diag(cov)[K * (d - 1):]
-        return np.where(diag > 0, 1.0 / (np.maximum(diag, 1e-300) * self.s2_mm2), 0.0)
+        # Correlated residuals (smooth segmentation error) carry less information than
+        # their count says: the same variance factor as the frame's own intervals.
+        H = pol.Ar.T @ pol.Ar
+        cf = correlation_factor(pol.Ar, pol.yr - pol.Ar @ pol.x_mN, H, pol.x_mN, m.n, d,
+                                float(np.median(np.diff(m.s))))
+        s2 = self.s2_mm2 * cf
+        return np.where(diag > 0, 1.0 / (np.maximum(diag, 1e-300) * s2), 0.0)
 
 
 TANGENTIAL_PRIOR_MN = 200.0

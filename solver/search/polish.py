@@ -50,13 +50,15 @@ def _evaluate(model: RodModel, lin, s: np.ndarray, cs: ConstraintSet) -> _Point:
 class Polished:
     """A support moved off the grid and re-linearized: positions (K,) mm, the final
     linearization and its constrained residual (mm²); the last evaluation's forces
-    ``x_mN`` (K·d,) and projected design ``Ar`` (n·d, K·d) (None without forces)."""
+    ``x_mN`` (K·d,), projected design ``Ar`` (n·d, K·d) and data ``yr`` (n·d,) (None
+    without forces)."""
 
     s_mm: np.ndarray
     lin: object
     rss: float
     x_mN: np.ndarray | None = None
     Ar: np.ndarray | None = None
+    yr: np.ndarray | None = None
 
 
 def polish(
@@ -133,7 +135,7 @@ def polish(
         s, cur = nxt.s, nxt
         if (moved < 0.02 and settled < 0.1) or flat:
             break
-    return Polished(s, lin, cur.rss, cur.x, cur.Ar)
+    return Polished(s, lin, cur.rss, cur.x, cur.Ar, cur.yr)
 
 
 def _spacing_fraction(s: np.ndarray, step: np.ndarray, gap: float) -> float:

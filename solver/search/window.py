@@ -195,9 +195,10 @@ def best_track_path(c0: list[float], c1: list[np.ndarray], c2: list[np.ndarray],
         m21a, off21a = running_min(V2[cols, rowarg], r, 0)  # the survivor was slot 0
         colarg = np.argmin(V2, axis=0)
         m21b, off21b = running_min(V2[colarg, cols], r, 0)  # the survivor was slot 1
-        surv = np.stack([m11, m21a, m21b])
-        chS = np.argmin(surv, axis=0)
-        mS = surv[chS, cols]
+        chS = np.where(m21a < m11, 1, 0)
+        mS = np.minimum(m11, m21a)
+        chS = np.where(m21b < mS, 2, chS)
+        mS = np.minimum(mS, m21b)
         # Everything ends: the best previous state of any kind.
         i1, i2 = int(np.argmin(V1)), int(np.argmin(V2))
         ends = [V0, float(V1[i1]), float(V2.flat[i2])]
@@ -205,18 +206,23 @@ def best_track_path(c0: list[float], c1: list[np.ndarray], c2: list[np.ndarray],
         vE = ends[chE]
         m0, off0 = running_min(V2, r, 0)
         m22, off1 = running_min(m0, r, 1)
-        opts2 = np.stack([m22, np.broadcast_to(mS[:, None] + tau, (M, M)),
-                          np.broadcast_to(mS[None, :] + tau, (M, M)),
-                          np.full((M, M), vE + 2 * tau)])
-        ch2 = np.argmin(opts2, axis=0)
-        opts1 = np.stack([mS, np.full(M, vE + tau)])
-        ch1 = np.argmin(opts1, axis=0)
+        # the best way into each pair state: both continue (0), the force at i (1) or
+        # at j (2) continues and the other appears, or both appear (3)
+        best2, ch2 = m22.copy(), np.zeros((M, M), dtype=np.int8)
+        for code, cand in ((1, (mS + tau)[:, None]), (2, (mS + tau)[None, :])):
+            better = cand < best2
+            best2 = np.where(better, cand, best2)
+            ch2[better] = code
+        both = vE + 2 * tau
+        ch2[both < best2] = 3
+        best2 = np.minimum(best2, both)
+        ch1 = (vE + tau < mS).astype(np.int8)
+        best1 = np.minimum(mS, vE + tau)
         steps.append(dict(off11=off11, rowarg=rowarg, colarg=colarg, off21a=off21a,
                           off21b=off21b, chS=chS, chE=chE, i1=i1,
                           i2=tuple(int(v) for v in np.unravel_index(i2, (M, M))),
                           off0=off0, off1=off1, ch2=ch2, ch1=ch1))
-        V0, V1, V2 = (a + vE, b + opts1[ch1, cols],
-                      c + np.take_along_axis(opts2, ch2[None], 0)[0])
+        V0, V1, V2 = a + vE, b + best1, c + best2
     finals = [V0, float(np.min(V1)), float(np.min(V2))]
     fam = int(np.argmin(finals))
     state: tuple[int, ...] = ((), (int(np.argmin(V1)),), tuple(
