@@ -11,7 +11,8 @@ two forces 18 mm apart, a soft tip, 3D), with 0.1 mm noise drawn afresh each fra
 (``white``; ``smooth``: a correlated ~30 mm error of 0.1 mm peak plus the white noise).
 Every frame goes through the HTTP app (in-process): ``/v1/estimate`` one by one
 (``method: global``), and ``/v1/estimate/sequence`` with ``tracking.window_frames: 8``,
-centred and causal.
+centred and causal; ``known`` is each frame solved with the true positions given, the
+floor that the magnitudes' noise alone sets.
 
 Printed per mode: count right (frames whose force count is the true one), mean position
 error (mm, forces of count-right frames, matched in order along the wire), relative
@@ -39,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rodforce.solver.evaluation.sequences import SCENARIOS, make_sequences  # noqa: E402
 
 STEADY = ("held_pushed", "weak_third", "close_pair", "soft_tip", "3d")
-MODES = ("single", "sequence", "causal")
+MODES = ("single", "sequence", "causal", "known")
 
 
 def _client():
@@ -58,13 +59,21 @@ def _client():
     raise RuntimeError("the app did not become ready")
 
 
-def run_modes(client, req: dict) -> dict[str, list[dict]]:
+def run_modes(client, req: dict, true_positions: list) -> dict[str, list[dict]]:
     """Per mode, one reply entry per frame (``{"error": ...}`` for a failed frame)."""
     shared = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
     out: dict[str, list[dict]] = {"single": []}
     for fr in req["frames"]:
         r = client.post("/v1/estimate", json={**shared, "centerline": fr["centerline"]})
         out["single"].append(r.json() if r.status_code == 200 else {"error": r.json()})
+    # The floor: each frame with the true positions given (``known``).
+    out["known"] = []
+    for fr, true in zip(req["frames"], true_positions, strict=True):
+        body = {**shared, "centerline": fr["centerline"], "method": "known",
+                "contacts": {"known_positions_mm": [float(v) for v in true]}}
+        r = client.post("/v1/estimate", json=body) if len(true) else None
+        out["known"].append(r.json() if r is not None and r.status_code == 200
+                            else {"forces": [], "solver": {"time_ms": 0.0}})
     for mode, causal in (("sequence", False), ("causal", True)):
         body = {**req, "tracking": {"window_frames": 8, "causal": causal}}
         r = client.post("/v1/estimate/sequence", json=body)
@@ -167,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
             pts = seq.noisy_frames(rng, noise=args.noise, sigma_mm=0.1)
             if args.noise == "smooth":
                 pts = [p + rng.normal(0.0, 0.1, p.shape) for p in pts]
-            replies = run_modes(client, seq.to_request(pts))
+            replies = run_modes(client, seq.to_request(pts),
+                                [f.true_s_mm for f in seq.frames])
             if args.verbose:
                 _print_counts(scen, seq, replies)
             for m in MODES:
@@ -185,10 +195,11 @@ def main(argv: list[str] | None = None) -> int:
     summary = {m: summarize(rows[m], true_tracks) for m in MODES}
     for m in MODES:
         print(f"| {m} | " + " | ".join(f"{summary[m][c]:.3g}" for c in cols) + " |")
-    base = summary["single"]["time_ms_p50"]
+    base = summary["single"]["time_ms_p50"]  # (known: the true positions were given)
     print(f"time ratio sequence/single {summary['sequence']['time_ms_p50'] / base:.2f}, "
           f"causal/single {summary['causal']['time_ms_p50'] / base:.2f}")
-    print("\n# by scenario, single / sequence / causal: count right %, position, relative error")
+    print("\n# by scenario, single / sequence / causal / known: count right %, position, "
+          "relative error")
     for scen, d in by_scen.items():
         cr = [100.0 * sum(r["count_right"] for r in d[m]) / max(sum(r["frames"] for r in d[m]), 1)
               for m in MODES]
