@@ -19,7 +19,8 @@ error (mm, forces of count-right frames, matched in order along the wire), relat
 magnitude error (forces ≥ 50 mN, and all), 95 % coverage of the magnitude and position
 intervals, track id switches (a true contact whose id changes between consecutive frames
 it is found in), spurious tracks on sequences whose contacts never change, failed frames,
-and the solve time per frame (the service's ``solver.time_ms``; medians).
+and the solve time per frame (the service's ``solver.time_ms``; medians); and the round
+trip of ``/v1/stream`` per frame, one frame at a time.
 """
 
 from __future__ import annotations
@@ -74,6 +75,7 @@ def run_modes(client, req: dict, true_positions: list) -> dict[str, list[dict]]:
         r = client.post("/v1/estimate", json=body) if len(true) else None
         out["known"].append(r.json() if r is not None and r.status_code == 200
                             else {"forces": [], "solver": {"time_ms": 0.0}})
+    out["stream_ms"] = stream_round_trips(client, req)
     for mode, causal in (("sequence", False), ("causal", True)):
         body = {**req, "tracking": {"window_frames": 8, "causal": causal}}
         r = client.post("/v1/estimate/sequence", json=body)
@@ -81,6 +83,25 @@ def run_modes(client, req: dict, true_positions: list) -> dict[str, list[dict]]:
             raise RuntimeError(f"{mode}: HTTP {r.status_code}: {r.text[:300]}")
         out[mode] = r.json()["frames"]
     return out
+
+
+def stream_round_trips(client, req: dict) -> list[float]:
+    """``/v1/stream``, one frame at a time: the time (ms) from sending a frame to its
+    reply, per frame (the live client's latency, WebSocket and JSON included)."""
+    settings = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
+    settings["tracking"] = {"window_frames": 8, "causal": True}
+    times = []
+    with client.websocket_connect("/v1/stream") as ws:
+        ws.send_json({"settings": settings})
+        ws.receive_json()
+        for fr in req["frames"]:
+            t = time.perf_counter()
+            ws.send_json(fr)
+            ws.receive_json()
+            times.append((time.perf_counter() - t) * 1e3)
+        ws.send_json({"type": "end"})
+        ws.receive_json()
+    return times
 
 
 def score(seq, replies: list[dict]) -> dict:
@@ -165,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     client = _client()
     rows: dict[str, list[tuple[str, dict]]] = {m: [] for m in MODES}
     true_tracks: dict[int, int] = {}
+    stream_ms: list[float] = []
+    stream_ms_2: list[float] = []  # sequences with at most two contacts
     by_scen: dict[str, dict[str, list]] = {}
     t0 = time.perf_counter()
     for scen in args.scenarios.split(","):
@@ -180,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
                                 [f.true_s_mm for f in seq.frames])
             if args.verbose:
                 _print_counts(scen, seq, replies)
+            stream_ms += replies["stream_ms"]
+            if max(len(f.true_s_mm) for f in seq.frames) <= 2:
+                stream_ms_2 += replies["stream_ms"]
             for m in MODES:
                 sc = score(seq, replies[m])
                 true_tracks[id(sc)] = seq.n_tracks
@@ -198,6 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     base = summary["single"]["time_ms_p50"]  # (known: the true positions were given)
     print(f"time ratio sequence/single {summary['sequence']['time_ms_p50'] / base:.2f}, "
           f"causal/single {summary['causal']['time_ms_p50'] / base:.2f}")
+    print(f"stream round trip per frame: p50 {np.median(stream_ms):.1f} ms, p90 "
+          f"{np.percentile(stream_ms, 90):.1f} ms; up to two contacts p50 "
+          f"{np.median(stream_ms_2) if stream_ms_2 else float('nan'):.1f} ms")
     print("\n# by scenario, single / sequence / causal / known: count right %, position, "
           "relative error")
     for scen, d in by_scen.items():
