@@ -25,6 +25,7 @@ from rodforce.app import errors  # noqa: E402
 from rodforce.app.errors import ApiError  # noqa: E402
 from rodforce.app.jsonlog import get_logger  # noqa: E402
 from rodforce.app.middleware import ServiceMiddleware  # noqa: E402
+from rodforce.app.pages import examples, mount_static, pages  # noqa: E402
 from rodforce.app.routes import ops, v1  # noqa: E402
 from rodforce.app.service import Service  # noqa: E402
 from rodforce.app.settings import Settings  # noqa: E402
@@ -71,14 +72,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="rodforce", version=VERSION, description=DESCRIPTION, lifespan=lifespan,
         openapi_tags=[
             {"name": "estimate", "description": "Contact forces from centerlines"},
+            {"name": "examples", "description": "Built-in example requests"},
             {"name": "simulate", "description": "Nonlinear forward model"},
             {"name": "operations", "description": "Health, readiness, metrics (no key)"},
         ],
+        # FastAPI's own /docs and /redoc load Swagger UI, ReDoc and fonts from public
+        # CDNs (blank pages without internet): app.pages serves them from the package.
+        docs_url=None, redoc_url=None,
     )
     app.state.service = svc
     app.include_router(v1)
+    app.include_router(examples)
     app.include_router(stream)
     app.include_router(ops)
+    app.include_router(pages)
+    mount_static(app)
 
     def _note_invalid(request: Request, err: ApiError) -> None:
         """Count a 422 and keep its field names (not values) for the request's log line."""
@@ -116,7 +124,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return err.response(_rid(request))
 
     routes = frozenset(getattr(r, "path", None)
-                       for r in [*app.routes, *v1.routes, *stream.routes, *ops.routes])
+                       for r in [*app.routes, *v1.routes, *examples.routes, *stream.routes,
+                                 *ops.routes, *pages.routes])
     routes -= {None}
     app.add_middleware(ServiceMiddleware, service=svc, routes=routes)
     if settings.cors_origins:

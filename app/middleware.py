@@ -28,7 +28,9 @@ from rodforce.app.errors import ApiError
 from rodforce.app.service import Service
 
 OPEN_PATHS = frozenset({"/", "/healthz", "/readyz", "/metrics", "/docs", "/docs/oauth2-redirect",
-                        "/redoc", "/openapi.json"})
+                        "/redoc", "/openapi.json", "/viewer", "/favicon.ico"})
+# The pages' own assets (scripts, styles, fonts) carry no data: open like the pages.
+OPEN_PREFIXES = ("/static/",)
 _REQUEST_ID_RE = re.compile(r"^[A-Za-z0-9._:-]{1,64}$")
 # Routes that need a solver slot (the name used in their 503 message).
 SOLVE_PATHS = {"/v1/estimate": "estimate", "/v1/estimate/batch": "estimate/batch",
@@ -105,7 +107,8 @@ class ServiceMiddleware:
 
     def _unauthorized(self, scope, headers) -> ApiError | None:
         """The 401 for a missing or wrong API key (None: the key is fine or not needed)."""
-        if self.key is None or scope.get("path", "") in OPEN_PATHS:
+        path = scope.get("path", "")
+        if self.key is None or path in OPEN_PATHS or path.startswith(OPEN_PREFIXES):
             return None
         given = headers.get("x-api-key")
         if given is not None and hmac.compare_digest(given, self.key):

@@ -1,15 +1,24 @@
 """``rodforce plot``: draw one frame's estimate, or a sequence's tracks, as a PNG
 (matplotlib Agg, no display).
 
-The top panel shows the measured centerline, the model's fitted shape, the tip and
-base, and one arrow per force (pointing at the contact: it is the push of the
-surroundings on the instrument), its length proportional to the magnitude and its label
-giving magnitude (mN) with its 95 % interval, and position s (mm from the tip) with its
-95 % interval, which is also drawn as a band along the fitted shape. 3D
-frames are drawn in the plane of their two largest principal directions, with a side
-view (largest and smallest) below it, both at equal scale so directions are true.
-The bottom panel shows the fit residual along s: 0.1 mm of misfit is invisible on a
-200 mm shape, and a systematic bump there is what a missed or misplaced force leaves.
+A frame (:func:`plot_frame`) is drawn from the top down as:
+
+- a title in words: how many contact forces, the largest, how well the model fits;
+- the view of the wire: the measured centerline, the model's fitted shape, tip and
+  base, one arrow per force pointing at the contact (it is the push of the surroundings
+  on the instrument), its length proportional to the magnitude and tagged ``F1 70.8 mN``,
+  and each estimated position's 95 % interval as a band along the shape. The axes are
+  those of the input (x, y, z mm, or the patient's L, P, S for 3D Slicer input) at equal
+  scale; a 3D frame is drawn in the coordinate plane closest to the wire's own plane,
+  with the side view (the remaining axis) below it, so every axis keeps its name;
+- the fit residual along s: 0.1 mm of misfit is invisible on a 200 mm shape, and a
+  systematic bump there is what a missed or misplaced force leaves;
+- the key, a table of the forces (magnitude and its 95 % interval in mN, position s from
+  the tip and its 95 % interval in mm) and, at the bottom, how it was computed and every
+  warning of the reply, in full.
+
+Labels are placed so that no two texts overlap (tests/app/test_plot.py checks every text
+box of the figure).
 
 A sequence (:func:`plot_sequence`, the reply of ``/v1/estimate/sequence`` or
 ``rodforce track``) is drawn as two panels over time: each track's force magnitude and
@@ -18,6 +27,8 @@ Okabe–Ito palette (colour-blind safe); frames that could not be solved are mar
 """
 
 from __future__ import annotations
+
+import textwrap
 
 import matplotlib
 
@@ -35,14 +46,51 @@ TRUTH_COLOR = "tab:green"
 ARROW_FRACTION = 0.22
 MIN_ARROW_FRACTION = 0.035
 
+AXIS_NAMES = {
+    "xyz": ("x (mm)", "y (mm)", "z (mm)"),
+    # 3D Slicer and DICOM's patient frame: the service answers Slicer input in LPS mm.
+    "LPS": ("L: x, to the patient's left (mm)", "P: y, posterior (mm)",
+            "S: z, superior (mm)"),
+}
+# The view looking along one axis, in words (LPS: the usual radiological names).
+VIEW_NAMES = {
+    "xyz": ("view along x", "view along y", "view along z"),
+    "LPS": ("lateral view (along L)", "frontal view (along P)", "axial view (along S)"),
+}
+FOOTER_WIDTH_CHARS = 150  # wrap of the warnings at 7 pt on the 8.5 in wide figure
+STATUS_WORDS = {
+    "time_limit": "the solver stopped at its time limit: the answer may not be the best",
+    "inaccurate": "the solver reports its answer as inaccurate",
+}
 
-def _projections(points: np.ndarray) -> list[tuple[np.ndarray, str, str]]:
-    """Views as (P (d, 2), x label, y label): identity for 2D, two principal planes for 3D."""
+
+def frame_of_request(request: dict) -> str:
+    """The frame the reply to ``request`` is in: ``"LPS"`` when its centerline is a 3D
+    Slicer markups document (the service converts it to LPS mm), else ``"xyz"``."""
+    centerline = request.get("centerline") if isinstance(request, dict) else None
+    if isinstance(centerline, dict) and centerline.get("slicer_markups") is not None:
+        return "LPS"
+    return "xyz"
+
+
+def _projections(points: np.ndarray, frame: str = "xyz") -> list[tuple[np.ndarray, str, str,
+                                                                          str]]:
+    """Views as (P (d, 2), x label, y label, view name): the two axes of a 2D input; for
+    3D, the coordinate plane whose normal is closest to the wire's plane normal (the
+    smallest principal direction), longer axis horizontal, and the side view with the
+    third axis vertical. Coordinate planes, not principal axes, so the axes keep the
+    input's names."""
+    names = AXIS_NAMES.get(frame, AXIS_NAMES["xyz"])
     if points.shape[1] == 2:
-        return [(np.eye(2), "x (mm)", "y (mm)")]
-    _, _, vt = np.linalg.svd(points - points.mean(axis=0), full_matrices=False)
-    return [(vt[[0, 1]].T, "principal axis 1 (mm)", "principal axis 2 (mm)"),
-            (vt[[0, 2]].T, "principal axis 1 (mm)", "principal axis 3 (mm), side view")]
+        return [(np.eye(2), names[0], names[1], "")]
+    centred = points - points.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    k = int(np.argmax(np.abs(vt[2])))  # the coordinate axis closest to the plane normal
+    i, j = sorted((a for a in range(3) if a != k), key=lambda a: -np.ptp(points[:, a]))
+    eye = np.eye(3)
+    views = VIEW_NAMES.get(frame, VIEW_NAMES["xyz"])
+    return [(eye[:, [i, j]], names[i], names[j], views[k]),
+            (eye[:, [i, k]], names[i], names[k], views[j])]
 
 
 def _arclength(points: np.ndarray) -> np.ndarray:
@@ -75,7 +123,16 @@ def _moving_average(v: np.ndarray, s: np.ndarray, window_mm: float = 5.0) -> np.
     return np.convolve(pad, kernel, mode="valid")
 
 
+def _magnitude_interval(force) -> str:
+    if force.ci95_range_mN is not None:
+        lo, hi = force.ci95_range_mN
+        return f"{lo:.1f}–{hi:.1f}"
+    return f"± {force.ci95_mN:.1f}"
+
+
 def _label(force, k: int) -> str:
+    """A force's full description: magnitude (mN) and its 95 % interval, position s
+    (mm from the tip) and its 95 % interval when estimated."""
     if force.ci95_range_mN is not None:
         lo, hi = force.ci95_range_mN
         ci = f"95 %: {lo:.1f}–{hi:.1f} mN"
@@ -88,34 +145,72 @@ def _label(force, k: int) -> str:
     return f"F{k + 1}: {force.magnitude_mN:.1f} mN\n{ci}\n{where}"
 
 
+def _tag(force, k: int) -> str:
+    """The short tag drawn at an arrow (the table below the drawing has the rest)."""
+    return f"F{k + 1} {force.magnitude_mN:.1f} mN"
+
+
+def _overlap(a, b, pad: float = 1.0) -> bool:
+    return a.x0 < b.x1 + pad and b.x0 < a.x1 + pad and a.y0 < b.y1 + pad and b.y0 < a.y1 + pad
+
+
 def _declutter(ax, texts) -> None:
     """Move labels apart (vertically, in display space) until their boxes do not overlap."""
-    fig = ax.figure
-    renderer = fig.canvas.get_renderer()
+    renderer = ax.figure.canvas.get_renderer()
     placed = []
     for txt in texts:
-        for _ in range(20):
-            box = txt.get_window_extent(renderer).expanded(1.05, 1.1)
-            hit = next((b for b in placed if box.overlaps(b)), None)
+        for _ in range(30):
+            box = txt.get_window_extent(renderer)
+            hit = next((b for b in placed if _overlap(box, b, 2.0)), None)
             if hit is None:
                 break
-            dy = hit.y0 - box.y1 - 2 if box.y0 < hit.y0 else hit.y1 - box.y0 + 2
+            dy = hit.y0 - box.y1 - 3 if box.y0 < hit.y0 else hit.y1 - box.y0 + 3
             x, y = ax.transData.transform(txt.get_position())
             txt.set_position(ax.transData.inverted().transform((x, y + dy)))
         placed.append(txt.get_window_extent(renderer))
 
 
-def _include_texts(ax, texts) -> None:
-    """Grow the data limits so that the label boxes lie inside the axes."""
-    renderer = ax.figure.canvas.get_renderer()
-    inv = ax.transData.inverted()
-    corners = []
-    for txt in texts:
-        b = txt.get_window_extent(renderer).expanded(1.08, 1.15)
-        corners += [inv.transform((b.x0, b.y0)), inv.transform((b.x1, b.y1))]
-    if corners:
-        ax.update_datalim(np.array(corners))
-        ax.autoscale_view()
+def _fit_texts(fig, views: list[tuple], passes: int = 4) -> None:
+    """Grow the views' limits until every label box lies inside its axes, keeping the
+    views' common x range (a few passes: zooming out shrinks the data under a label of
+    fixed size in points). ``views``: (axes, texts) pairs. Expects a drawn figure and
+    leaves it drawn."""
+    for _ in range(passes):
+        renderer = fig.canvas.get_renderer()
+        grown = False
+        for ax, texts in views:
+            inside = ax.get_window_extent(renderer).padded(-4)
+            boxes = [t.get_window_extent(renderer).padded(4) for t in texts]
+            if all(inside.x0 <= b.x0 and b.x1 <= inside.x1 and inside.y0 <= b.y0
+                   and b.y1 <= inside.y1 for b in boxes):
+                continue
+            inv = ax.transData.inverted()
+            corners = np.array([inv.transform((b.x0, b.y0)) for b in boxes]
+                               + [inv.transform((b.x1, b.y1)) for b in boxes])
+            x0, x1 = ax.get_xlim()
+            y0, y1 = ax.get_ylim()
+            ax.set_ylim(min(y0, corners[:, 1].min()), max(y1, corners[:, 1].max()))
+            xlim = (min(x0, corners[:, 0].min()), max(x1, corners[:, 0].max()))
+            for other, _ in views:  # the views share the horizontal axis
+                other.set_xlim(min(xlim[0], other.get_xlim()[0]),
+                               max(xlim[1], other.get_xlim()[1]))
+            grown = True
+        if not grown:
+            return
+        fig.canvas.draw()
+
+
+def _hide_colliding_ticks(fig) -> None:
+    """Hide an x tick label that collides with a y tick label of the same axes (at the
+    lower left corner, where both axes may put a tick). Expects a drawn figure."""
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes:
+        ys = [t.get_window_extent(renderer) for t in ax.get_yticklabels()
+              if t.get_visible() and t.get_text()]
+        for t in ax.get_xticklabels():
+            if t.get_visible() and t.get_text() and any(
+                    _overlap(t.get_window_extent(renderer), b) for b in ys):
+                t.set_visible(False)
 
 
 def _arrow_geometry(P, forces, scale, min_len) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -149,9 +244,9 @@ def _draw_arrows(ax, geometry, forces, min_len, color, labels: bool, style="-"):
         ax.plot(*head, "o", ms=4, color=color, zorder=4)
         if labels:
             pos, ha, va = _label_anchor(head, tail, min_len)
-            texts.append(ax.text(*pos, _label(force["obj"], k), color=color,
+            texts.append(ax.text(*pos, _tag(force["obj"], k), color=color,
                                  fontsize=7.5, ha=ha, va=va, zorder=5,
-                                 bbox={"boxstyle": "round,pad=0.25", "fc": "white",
+                                 bbox={"boxstyle": "round,pad=0.2", "fc": "white",
                                        "ec": color, "alpha": 0.85, "lw": 0.6}))
     return texts
 
@@ -194,25 +289,104 @@ def _truth_as_dicts(truth: dict | None) -> list[dict]:
             for f, p in zip(truth["forces_mN"], truth["positions_mm"], strict=True)]
 
 
+def frame_title(result: Result) -> str:
+    """The figure's title in words: what was found and how well the model fits (how it
+    was computed is in the footer)."""
+    n = len(result.forces)
+    if n:
+        top = max(result.forces, key=lambda f: f.magnitude_mN)
+        found = (f"{n} contact force{'s' * (n != 1)} on the instrument, the largest "
+                 f"{top.magnitude_mN:.1f} mN at {top.s_mm:.1f} mm from the tip")
+    else:
+        found = "No contact force found on the instrument"
+    given = all(f.s_ci95_range_mm is None for f in result.forces) and result.method == "known"
+    where = "positions given" if given else "positions estimated"
+    line2 = f"{where}; the model fits the centerline to {result.rms_residual_mm:.2f} mm rms"
+    if result.status != "optimal":
+        line2 += "; " + STATUS_WORDS.get(result.status, f"solver status: {result.status}")
+    return f"{found}\n{line2}"
+
+
+def frame_footer(result: Result) -> list[str]:
+    """The footer's lines: how the answer was computed, then every warning, wrapped."""
+    lines = [f"Computed by method {result.method} (solver {result.backend}, {result.status}) "
+             f"in {result.time_ms:.0f} ms."]
+    if result.warnings:
+        lines.append(f"Warnings ({len(result.warnings)}):")
+        for w in result.warnings:
+            lines += textwrap.wrap(w, FOOTER_WIDTH_CHARS, initial_indent="• ",
+                                   subsequent_indent="  ")
+    else:
+        lines.append("No warnings.")
+    return lines
+
+
+def _force_table(ax, result: Result, scale: float, min_len: float) -> None:
+    """The forces as a table filling ``ax`` (axis off), with the arrow scale above it."""
+    ax.axis("off")
+    if not result.forces:
+        ax.text(0.0, 0.5, "No contact force in this frame.", fontsize=8, va="center",
+                transform=ax.transAxes)
+        return
+    head = ["force", "magnitude (mN)", "95 % interval (mN)", "s from the tip (mm)",
+            "95 % interval of s (mm)", "normal / tangential (mN)"]
+    rows = []
+    for k, f in enumerate(result.forces):
+        s_ci = "–" if f.s_ci95_range_mm is None else \
+            f"{f.s_ci95_range_mm[0]:.1f}–{f.s_ci95_range_mm[1]:.1f}"
+        rows.append([f"F{k + 1}", f"{f.magnitude_mN:.1f}", _magnitude_interval(f),
+                     f"{f.s_mm:.1f}", s_ci, f"{f.normal_mN:.1f} / {f.tangential_mN:.1f}"])
+    table = ax.table(cellText=rows, colLabels=head, cellLoc="center", loc="center",
+                     bbox=[0.0, 0.0, 1.0, 1.0],
+                     colWidths=[0.08, 0.15, 0.19, 0.17, 0.21, 0.2])
+    table.auto_set_font_size(False)
+    table.set_fontsize(7.5)
+    for (r, c), cell in table.get_celld().items():
+        cell.set_edgecolor("0.8")
+        if r == 0:
+            cell.set_facecolor("0.95")
+        elif c == 0:
+            cell.get_text().set_color(FORCE_COLOR)
+    if scale > 0:
+        ax.set_title(f"Arrow length: 10 mm ≙ {10.0 / scale:.0f} mN (at least {min_len:.0f} "
+                     "mm). Each arrow points at its contact: the push of the surroundings "
+                     "on the instrument.", fontsize=7, color="0.35", loc="left")
+
+
 def plot_frame(
     problem: Problem,
     result: Result,
     path: str,
     title: str | None = None,
     truth: dict | None = None,
+    frame: str = "xyz",
 ) -> None:
-    """Write a PNG of the frame to ``path``.
+    """Write a PNG of the frame to ``path`` (see :func:`frame_figure`)."""
+    fig = frame_figure(problem, result, title, truth, frame)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def frame_figure(
+    problem: Problem,
+    result: Result,
+    title: str | None = None,
+    truth: dict | None = None,
+    frame: str = "xyz",
+):
+    """The figure of one frame's estimate (the module docstring describes it).
 
     Parameters
     ----------
     problem, result : the frame's input and estimate.
-    path : output file (PNG).
-    title : overrides the default title (method, backend, status, fit).
+    title : overrides the default title (:func:`frame_title`).
     truth : optional ground truth to draw as dashed green arrows, with keys
         ``forces_mN`` (K, d) and ``positions_mm`` (K, d) (e.g. from a simulated case).
+    frame : the input's frame, naming the axes: ``"xyz"`` (x, y, z mm) or ``"LPS"`` (3D
+        Slicer input; see :func:`frame_of_request`).
     """
     pts = np.asarray(problem.points_mm, float)
-    views = _projections(pts)
+    views = _projections(pts, frame)
     fitted = None if result.fitted_points_mm is None else np.asarray(result.fitted_points_mm)
     forces = _forces_as_dicts(result)
     true_forces = _truth_as_dicts(truth)
@@ -222,28 +396,39 @@ def plot_frame(
     scale = ARROW_FRACTION * span / max_mag if max_mag > 0 else 0.0
     min_len = MIN_ARROW_FRACTION * span
     geoms, extents = [], []
-    for P, _, _ in views:
+    for P, *_ in views:
         g = (_arrow_geometry(P, forces, scale, min_len),
              _arrow_geometry(P, true_forces, scale, min_len))
         geoms.append(g)
         extents.append(_view_extent(pts @ P, g, min_len))
+    # One horizontal range for all views (a 3D side view lines up with the main view).
+    x_lo = min(float(e[:, 0].min()) for e in extents)
+    x_hi = max(float(e[:, 0].max()) for e in extents)
+    pad = 0.06 * (x_hi - x_lo or 1.0)
+    footer = frame_footer(result)
     # Panel heights follow the views' aspect (equal scale), so a long flat wire does
-    # not float in an empty square.
+    # not float in an empty square; then the residual, the key, the table, the footer.
     width_in = 8.5
     heights = []
     for e in extents:
-        w, h = np.ptp(e, axis=0) * 1.15 + 1e-9
-        heights.append(float(np.clip(0.85 * width_in * h / w, 1.6, 7.0)))
+        h = float(np.ptp(e[:, 1])) + 2 * pad
+        heights.append(float(np.clip(0.8 * width_in * h / (x_hi - x_lo + 2 * pad), 1.4, 7.0)))
+    n_views = len(heights)
     if fitted is not None:
-        heights.append(2.4)
-    fig, axes = plt.subplots(len(heights), 1, figsize=(width_in, 0.5 + 0.5 * len(heights)
-                                                       + sum(heights)),
-                             gridspec_kw={"height_ratios": heights}, dpi=120, squeeze=False)
-    axes = axes[:, 0]
-    for ax in axes[1:len(views)]:
-        ax.sharex(axes[0])  # the 3D side view lines up with the plan view
+        heights.append(2.2)
+    n_key = len(set(_key_labels(result, fitted is not None, bool(true_forces))))
+    heights += [0.2 + 0.17 * -(-n_key // 3),
+                0.35 + 0.22 * (len(result.forces) + 1) if result.forces else 0.3,
+                0.13 * len(footer) + 0.05]
+    fig = plt.figure(figsize=(width_in, 0.9 + 0.25 * len(heights) + sum(heights)), dpi=120,
+                     layout="constrained")
+    fig.get_layout_engine().set(h_pad=0.04, hspace=0.02)
+    axes = fig.subplots(len(heights), 1, gridspec_kw={"height_ratios": heights},
+                        squeeze=False)[:, 0]
+    ax_key, ax_table, ax_foot = axes[-3:]
     clutter = []
-    for ax, (P, xl, yl), (g_est, g_true), ext in zip(axes, views, geoms, extents, strict=False):
+    for ax, (P, xl, yl, view), (g_est, g_true), ext in zip(axes, views, geoms, extents,
+                                                           strict=False):
         m = pts @ P
         ax.plot(m[:, 0], m[:, 1], ".", ms=2, color="0.6", label="measured centerline",
                 zorder=1)
@@ -253,56 +438,66 @@ def plot_frame(
                     zorder=2)
         ax.plot(*m[0], "o", color="k", ms=5, label="tip (s = 0)", zorder=3)
         ax.plot(*m[-1], "s", color="k", ms=4, mfc="white", label="base", zorder=3)
-        for seg in _interval_segments(result, fitted if fitted is not None else pts):
+        for k, seg in enumerate(_interval_segments(result, fitted if fitted is not None
+                                                   else pts)):
             ax.plot(*(seg @ P).T, "-", lw=6, color=FORCE_COLOR, alpha=0.25,
-                    solid_capstyle="butt", zorder=2)
+                    solid_capstyle="butt", zorder=2,
+                    label="95 % interval of the position" if k == 0 else None)
         _draw_arrows(ax, g_true, true_forces, min_len, TRUTH_COLOR, False, "--")
-        texts = _draw_arrows(ax, g_est, forces, min_len, FORCE_COLOR, ax is axes[0])
-        ax.update_datalim(ext)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.margins(0.06)
-        ax.autoscale_view()
+        texts = _draw_arrows(ax, g_est, forces, min_len, FORCE_COLOR, True)
+        ax.set_xlim(x_lo - pad, x_hi + pad)
+        ax.set_ylim(float(ext[:, 1].min()) - pad, float(ext[:, 1].max()) + pad)
+        # Equal scale; the axes box (not the limits) gives way, so nothing is cut off.
+        ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel(xl, fontsize=8)
         ax.set_ylabel(yl, fontsize=8)
+        if view:
+            ax.set_title(view, fontsize=8, loc="left", color="0.3")
         ax.tick_params(labelsize=8)
         ax.grid(alpha=0.3)
-        if texts:
-            clutter.append((ax, texts))
-    handles, labels = axes[0].get_legend_handles_labels()
+        clutter.append((ax, texts))
+    if fitted is not None:
+        _residual_panel(axes[n_views], pts, fitted, result)
+    handles, labels = [], []
+    for ax in axes[: n_views + (fitted is not None)]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
     if forces:
         handles.append(plt.Line2D([], [], color=FORCE_COLOR, lw=2))
-        labels.append("estimated force")
+        labels.append("estimated force (arrow length ∝ magnitude)")
     if true_forces:
         handles.append(plt.Line2D([], [], color=TRUTH_COLOR, lw=2, ls="--"))
         labels.append("true force")
-    axes[0].legend(handles, labels, loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=7.5,
-                   ncol=len(labels), frameon=False, handlelength=1.5, columnspacing=1.2)
-    if scale > 0:
-        ref_mm = 10.0
-        axes[0].text(0.99, 0.01, f"arrow length: {ref_mm:g} mm ≙ {ref_mm / scale:.0f} mN "
-                     f"(at least {min_len:.0f} mm)", transform=axes[0].transAxes,
-                     ha="right", va="bottom", fontsize=7, color="0.35")
-    if fitted is not None:
-        _residual_panel(axes[-1], pts, fitted, result)
-    n = len(result.forces)
-    fig.suptitle(
-        title
-        or f"{result.method} ({result.backend}, {result.status}): {n} force{'s' * (n != 1)}, "
-        f"rms residual {result.rms_residual_mm:.3f} mm, {result.time_ms:.0f} ms",
-        fontsize=10,
-    )
-    if result.warnings:
-        note = "; ".join(result.warnings[:2])
-        note = note if len(note) <= 140 else note[:137] + "..."
-        fig.text(0.01, 0.005, f"warnings: {note}", fontsize=6.5, color="0.35", ha="left",
-                 va="bottom")
-    fig.tight_layout(rect=(0, 0.015 if result.warnings else 0, 1, 1))
-    fig.canvas.draw()  # final limits (equal aspect) before measuring the labels
+    ax_key.axis("off")
+    ax_key.legend(handles, labels, loc="center", fontsize=7.5, ncol=3, frameon=False,
+                  handlelength=1.5, columnspacing=1.5)
+    _force_table(ax_table, result, scale, min_len)
+    ax_foot.axis("off")
+    ax_foot.text(0.0, 1.0, "\n".join(footer), fontsize=7, color="0.3", ha="left", va="top",
+                 transform=ax_foot.transAxes, linespacing=1.35)
+    fig.suptitle(title or frame_title(result), fontsize=10)
+    fig.canvas.draw()  # the layout, before measuring the labels
     for ax, texts in clutter:
         _declutter(ax, texts)
-        _include_texts(ax, texts)
-    fig.savefig(path)
-    plt.close(fig)
+    _fit_texts(fig, [(ax, texts) for ax, texts in clutter if texts])
+    _hide_colliding_ticks(fig)
+    return fig
+
+
+def _key_labels(result: Result, fitted: bool, truth: bool) -> list[str]:
+    """The key's entries (to size its row before drawing)."""
+    out = ["measured centerline", "tip (s = 0)", "base"]
+    if fitted:
+        out += ["fitted shape", "residual", "5 mm moving average", "noise"]
+    if any(f.s_ci95_range_mm is not None for f in result.forces):
+        out += ["95 % interval of the position", "95 % interval of s"]
+    if result.forces:
+        out.append("estimated force")
+    if truth:
+        out.append("true force")
+    return out
 
 
 def _residual_panel(ax, pts: np.ndarray, fitted: np.ndarray, result: Result) -> None:
@@ -326,15 +521,31 @@ def _residual_panel(ax, pts: np.ndarray, fitted: np.ndarray, result: Result) -> 
             ax.axvspan(*force.s_ci95_range_mm, color=FORCE_COLOR, alpha=0.1, lw=0,
                        label="95 % interval of s" if k == 0 else None)
         ax.axvline(force.s_mm, color=FORCE_COLOR, lw=0.9, ls="--")
-        ax.text(force.s_mm, 1.0, f"F{k + 1}", color=FORCE_COLOR, fontsize=7, ha="center",
-                va="bottom", transform=ax.get_xaxis_transform(), clip_on=False)
     ax.set_xlim(s[0], s[-1])
+    _force_marks(ax, result)
     ax.set_xlabel("s, arclength from the tip (mm)", fontsize=8)
     ax.set_ylabel("residual (mm)", fontsize=8)
     ax.tick_params(labelsize=8)
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=3,
-              frameon=False)
+
+
+def _force_marks(ax, result: Result) -> None:
+    """``F1``, ``F2``… at the top of the residual panel, inside it, at each force's s; a
+    mark that would touch the previous one goes one row lower (close contacts)."""
+    x0, x1 = ax.get_xlim()
+    width = 0.035 * (x1 - x0)  # a two-character mark at 7 pt on the 8.5 in wide panel
+    rows: list[float] = []  # the right end of the last mark of each row
+    for k, force in sorted(enumerate(result.forces), key=lambda kf: kf[1].s_mm):
+        x = float(np.clip(force.s_mm, x0 + width / 2, x1 - width / 2))
+        row = next((r for r, end in enumerate(rows) if x - width / 2 > end), len(rows))
+        if row == len(rows):
+            rows.append(-np.inf)
+        rows[row] = x + width / 2
+        ax.annotate(f"F{k + 1}", (x, 1.0), xycoords=("data", "axes fraction"),
+                    xytext=(0, -2 - 9 * row), textcoords="offset points", color=FORCE_COLOR,
+                    fontsize=7, ha="center", va="top",
+                    bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none",
+                          "alpha": 0.8})
 
 
 # -- sequences ----------------------------------------------------------------------------

@@ -1,4 +1,7 @@
-"""HTTP routes: ``/v1/*`` (estimate, batch, sequence, simulate, example) and the open ops routes."""
+"""HTTP routes: ``/v1/*`` (estimate, batch, sequence, simulate, example) and the open ops routes.
+
+The landing page ``/``, the viewer, the docs pages and ``/v1/examples`` are in
+:mod:`rodforce.app.pages`."""
 
 from __future__ import annotations
 
@@ -161,6 +164,8 @@ async def simulate(body: SimulateRequest, request: Request) -> dict:
 @v1.get("/example", response_model=EstimateRequest, response_model_exclude_unset=True,
         tags=["estimate"], summary="The built-in example request (POST it to /v1/estimate)")
 async def example(request: Request) -> dict:
+    """The server's example frame (``RODFORCE_EXAMPLE_FILE``); by default the first of
+    ``GET /v1/examples``, ``frame_known``."""
     svc = _svc(request)
     if svc.example is None:
         raise ApiError(404, "not_found",
@@ -192,9 +197,3 @@ async def readyz(request: Request):
 async def metrics(request: Request) -> Response:
     m = _svc(request).metrics
     return Response(m.render(), media_type=m.content_type)
-
-
-@ops.get("/", include_in_schema=False)
-async def index() -> dict:
-    return {"service": "rodforce", "docs": "/docs", "openapi": "/openapi.json",
-            "example": "/v1/example", "estimate": "/v1/estimate"}

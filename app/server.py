@@ -17,7 +17,8 @@ def _url_host(host: str) -> str:
 
 
 def banner(host: str, port: int, workers: int, queue: int, api_key: bool) -> str:
-    """The start-up text: docs URL and a curl line that runs the built-in example."""
+    """The start-up text: the landing page, viewer and docs URLs, and a curl line that runs
+    the built-in example."""
     base = f"http://{_url_host(host)}:{port}"
     key = ' -H "X-API-Key: $RODFORCE_API_KEY"' if api_key else ""
     curl = (
@@ -26,6 +27,7 @@ def banner(host: str, port: int, workers: int, queue: int, api_key: bool) -> str
     )
     return "\n".join([
         f"rodforce: serving on {base} (solver workers: {workers}, queue: {queue})",
+        f"  start here: {base}/  (the viewer: {base}/viewer, with built-in examples)",
         f"  API docs:   {base}/docs",
         f"  readiness:  {base}/readyz  (ready once the solvers are warmed, a few seconds)",
         "  try it:",

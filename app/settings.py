@@ -19,8 +19,8 @@ RODFORCE_QUEUE_SIZE                2 x workers             solves waiting for a 
 RODFORCE_MAX_TIME_LIMIT_MS         5000                    cap (and default) of ``time_limit_ms``
 RODFORCE_RETRY_AFTER_S             1                       ``Retry-After`` sent with a 503
 RODFORCE_LOG_LEVEL                 info                    debug, info, warning, error
-RODFORCE_EXAMPLE_FILE              examples/frame_known    request served by ``GET /v1/example``
-                                   .json of the checkout
+RODFORCE_EXAMPLE_FILE              the packaged            request served by ``GET /v1/example``
+                                   frame_known.json
 RODFORCE_STREAM_IDLE_S             60                      ``/v1/stream`` closed after this many s
                                                            without a message
 RODFORCE_STREAM_MAX_MESSAGE_BYTES  the body limit          largest ``/v1/stream`` message (bytes)
@@ -36,7 +36,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 PREFIX = "RODFORCE_"
-DEFAULT_EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "frame_known.json"
+# The packaged copy of examples/frame_known.json (the first built-in example), so that an
+# installed wheel has it too.
+DEFAULT_EXAMPLE = Path(__file__).resolve().parent / "viewer" / "examples" / "frame_known.json"
 LOG_LEVELS = ("debug", "info", "warning", "error")
 
 

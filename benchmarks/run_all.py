@@ -43,6 +43,8 @@ def _benchmarks(results: Path) -> list[tuple[str, str, list[str]]]:
         ("detectability", "detectability.py", ["--frames", "4"]),
         ("solvers", "solvers.py", ["--quick"]),
         ("latency", "latency.py", ["--quick"]),
+        ("sequence", "sequence.py", ["--per-scenario", "1"]),
+        ("reanalyze", "reanalyze.py", []),
     ]
 
 
