@@ -49,6 +49,17 @@ def _ctx(request: Request) -> dict:
     return request.scope.setdefault("rodforce", {})
 
 
+def _frames_within_limit(svc: Service, ctx: dict, n: int, noun: str) -> int:
+    """``n`` frames, checked against ``MAX_BATCH_FRAMES`` (422 naming ``frames``), and the
+    service ready (503 before)."""
+    ctx["frames"] = n
+    if n > svc.settings.max_batch_frames:
+        raise errors.too_large("frames", n, "frames", svc.settings.max_batch_frames,
+                               "MAX_BATCH_FRAMES", f"split the run into several {noun}")
+    svc.require_ready()
+    return n
+
+
 @v1.post("/estimate", response_model=EstimateResponse, tags=["estimate"],
          summary="Contact forces of one frame")
 async def estimate(body: EstimateRequest, request: Request) -> dict:
@@ -72,12 +83,7 @@ async def estimate_batch(body: BatchRequest, request: Request) -> dict:
     The frames of one batch run one after another on one worker."""
     svc, ctx = _svc(request), _ctx(request)
     t0 = time.perf_counter()
-    n = len(body.frames)
-    ctx["frames"] = n
-    if n > svc.settings.max_batch_frames:
-        raise errors.too_large("frames", n, "frames", svc.settings.max_batch_frames,
-                               "MAX_BATCH_FRAMES", "split the run into several batches")
-    svc.require_ready()
+    n = _frames_within_limit(svc, ctx, len(body.frames), "batches")
     # Validating and solving the frames is CPU work: all of it runs on one worker.
     (items, nodes, solve_ms), queue_ms = await svc.run(
         "estimate/batch", svc.estimate_batch, body, ctx.get("request_id"))
@@ -97,12 +103,7 @@ async def estimate_sequence(body: SequenceRequest, request: Request) -> dict:
     ``frames[i].``); the others are still solved, without it. The whole sequence runs on
     one worker."""
     svc, ctx = _svc(request), _ctx(request)
-    n = len(body.frames)
-    ctx["frames"] = n
-    if n > svc.settings.max_batch_frames:
-        raise errors.too_large("frames", n, "frames", svc.settings.max_batch_frames,
-                               "MAX_BATCH_FRAMES", "split the run into several sequences")
-    svc.require_ready()
+    _frames_within_limit(svc, ctx, len(body.frames), "sequences")
     reply, queue_ms = await svc.run("estimate/sequence", run_sequence, svc, body,
                                     ctx.get("request_id"))
     ctx.update(queue_ms=round(queue_ms, 2), solve_ms=round(reply["time_ms"], 2))
