@@ -1,4 +1,4 @@
-"""``rodforce`` command line: estimate, track, simulate, plot, serve.
+"""``rodforce`` command line: estimate, track, simulate, plot, reanalyze, serve.
 
 ``estimate``, ``track`` and ``simulate`` read the same JSON bodies as the HTTP routes
 (``/v1/estimate``, ``/v1/estimate/sequence``, ``/v1/simulate``) and print the same JSON
@@ -162,7 +162,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         plot.plot_sequence(reply, args.output)
     else:
         problem, result = _solve(args.file, data)
-        plot.plot_frame(problem, result, args.output)
+        plot.plot_frame(problem, result, args.output, frame=plot.frame_of_request(data))
     print(args.output)
     return 0
 
@@ -172,6 +172,31 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     serve(host=args.host, port=args.port, workers=args.workers)
     return 0
+
+
+def cmd_reanalyze(args: argparse.Namespace) -> int:
+    _extra("rodforce.app.sequences", "service")
+    _extra("distributed", "reanalyze")
+    _extra("pyarrow", "reanalyze")
+    from rodforce.app import reanalyze as ra
+
+    try:
+        summary = ra.reanalyze(args.inputs, args.out, scheduler=args.scheduler,
+                               workers=args.workers, method=args.method,
+                               chunk_frames=args.chunk_frames,
+                               chunk_context=args.chunk_context, redo=args.redo,
+                               progress=not args.quiet)
+    except ra.ReanalyzeError as exc:
+        raise _InputError(str(exc)) from None
+    except KeyboardInterrupt:
+        print("reanalyze: interrupted; the finished recordings are kept: run the same "
+              "command again to resume", file=sys.stderr)
+        return 130
+    if not args.quiet:
+        s = summary
+        print(f"reanalyze: {s.done} done, {s.skipped} skipped, {s.failed} failed; "
+              f"{s.frames_failed} of {s.frames} frames failed -> {s.out}", file=sys.stderr)
+    return summary.exit_code
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -200,6 +225,29 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("file")
     p.add_argument("-o", "--output", default="frame.png")
     p.set_defaults(func=cmd_plot)
+    p = sub.add_parser(
+        "reanalyze", help="solve recorded runs on a Dask cluster, results as Parquet",
+        description="Solve recordings (sequence requests, JSON Lines with a settings line "
+        "first, single frames, or folders of them) on a Dask cluster and write forces/, "
+        "frames/, errors/ (Parquet) and summary.json under --out; a rerun with the same "
+        "--out skips finished recordings. Exit status: 0 all solved, 1 some recording or "
+        "frame failed (see errors/), 2 the run could not start, 130 interrupted.")
+    p.add_argument("inputs", nargs="+", metavar="INPUT")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--scheduler", default=None, help="tcp://host:8786 of a running "
+                   "`dask scheduler` (default: a local cluster)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes "
+                   "(default: one per core); with --scheduler, workers to wait for")
+    p.add_argument("--method", default=None,
+                   choices=["auto", "known", "paper", "convex", "global"],
+                   help="override every input's method")
+    p.add_argument("--chunk-frames", type=int, default=2000, help="split pooled recordings "
+                   "longer than this into chunks solved in parallel (0: never)")
+    p.add_argument("--chunk-context", type=int, default=32,
+                   help="frames solved before each chunk and discarded")
+    p.add_argument("--redo", action="store_true", help="solve finished recordings again")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=cmd_reanalyze)
     p = sub.add_parser("serve", help="start the HTTP service")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)

@@ -1,6 +1,9 @@
 # syntax=docker/dockerfile:1
 # rodforce service image. Build from the repository root:
 #   docker build -f docker/Dockerfile -t rodforce:0.2.0 .
+# The same image runs a Dask scheduler or worker for `rodforce reanalyze --scheduler`
+# (docs/reanalyze.md; docker/compose.yaml, profile "dask"):
+#   docker run --rm --entrypoint dask rodforce:0.2.0 worker tcp://scheduler:8786 --nthreads 1
 # Every wheel is built and installed at build time; the running container fetches
 # nothing (it is meant for a hospital network without internet access).
 
@@ -16,12 +19,13 @@ COPY rodforce ./rodforce
 COPY app ./app
 COPY solver ./solver
 COPY constraints ./constraints
-# The project's wheel plus a wheel for every dependency of the service and of every
-# solver it lists. Binary wheels only for the dependencies: the slim image has no
-# compiler, and none should be needed.
+# The project's wheel plus a wheel for every dependency of the service, of every
+# solver it lists and of reanalyze (dask.distributed, pyarrow: the image is a Dask worker
+# too). Binary wheels only for the dependencies: the slim image has no compiler, and none
+# should be needed.
 RUN python -m pip wheel --no-deps --wheel-dir /wheels . \
  && python -m pip wheel --only-binary=:all: --wheel-dir /wheels \
-        "$(ls /wheels/rodforce-*.whl)[service,solvers,scip]"
+        "$(ls /wheels/rodforce-*.whl)[service,solvers,scip,reanalyze]"
 
 # ---------------------------------------------------------------- runtime
 FROM ${PYTHON_IMAGE} AS runtime
@@ -46,13 +50,17 @@ RUN groupadd --system --gid 10001 rodforce \
             --home-dir /nonexistent --shell /usr/sbin/nologin rodforce
 # Offline install from the wheels of the build stage (bind-mounted: no copy in a layer).
 RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
-    python -m pip install --no-index --find-links=/wheels "rodforce[service,solvers,scip]"
+    python -m pip install --no-index --find-links=/wheels \
+        "rodforce[service,solvers,scip,reanalyze]"
 COPY --chown=root:root examples/frame_known.json examples/frame_unknown.json \
      /opt/rodforce/examples/
 COPY --chown=root:root docker/smoke.py /opt/rodforce/smoke.py
 # Build-time smoke test: one frame with every solver the service lists must be answered
 # by that solver (fails the build otherwise), as the unprivileged user that runs it.
 RUN cd /opt/rodforce && su -s /bin/sh -c "python smoke.py examples/frame_unknown.json" rodforce
+# ... and it can serve as a Dask worker for rodforce reanalyze (the dask CLI, the task code).
+RUN su -s /bin/sh -c \
+    "dask worker --help > /dev/null && python -c 'import rodforce.app.reanalyze'" rodforce
 USER 10001:10001
 WORKDIR /opt/rodforce
 EXPOSE 8000

@@ -38,3 +38,58 @@ services:
         limits:
           cpus: "2"
           memory: 2g
+
+  # A Dask cluster of this image for `rodforce reanalyze --scheduler tcp://HOST:8786`
+  # (docs/reanalyze.md). Not started by a plain `up`; start it with its profile:
+  #   docker compose -f docker/compose.yaml --profile dask up -d --scale worker=3
+  # Dask has no authentication: whoever reaches port 8786 can run code on the workers.
+  # Keep it on the cluster's private network (or configure Dask's TLS).
+  scheduler:
+    image: rodforce:0.2.0
+    profiles: ["dask"]
+    entrypoint: ["dask"]
+    command: ["scheduler", "--host", "0.0.0.0", "--port", "8786", "--no-dashboard"]
+    ports:
+      - "127.0.0.1:8786:8786"  # the reanalyze client; publish on the private network
+    read_only: true
+    tmpfs:
+      - /tmp:size=64m,mode=1777
+    security_opt:
+      - no-new-privileges:true
+    cap_drop:
+      - ALL
+    user: "10001:10001"
+    restart: unless-stopped
+    healthcheck:  # the image's own probes the HTTP service, which is not running here
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 8786), 2).close()"]
+      interval: 15s
+      timeout: 3s
+      start_period: 20s
+      retries: 3
+
+  # Each container: DASK_PROCESSES single-threaded worker processes (one per core it
+  # may use; the image sets one BLAS thread), restarted by their nanny if they die.
+  worker:
+    image: rodforce:0.2.0
+    profiles: ["dask"]
+    entrypoint: ["dask"]
+    command: ["worker", "tcp://scheduler:8786", "--nworkers", "${DASK_PROCESSES:-2}",
+              "--nthreads", "1", "--local-directory", "/tmp/dask", "--no-dashboard"]
+    depends_on:
+      - scheduler
+    read_only: true
+    tmpfs:
+      - /tmp:size=512m,mode=1777
+    security_opt:
+      - no-new-privileges:true
+    cap_drop:
+      - ALL
+    user: "10001:10001"
+    restart: unless-stopped
+    healthcheck:
+      disable: true  # the image's probes the HTTP service; the nanny watches the workers
+    deploy:
+      resources:
+        limits:
+          cpus: "${DASK_PROCESSES:-2}"
+          memory: 4g

@@ -25,7 +25,7 @@ except PackageNotFoundError:  # run from a source tree that is not installed
     __version__ = "0+unknown"
 
 __all__ = ["Force", "InputError", "LimitExceeded", "PointLoad", "Problem", "Result", "Rod",
-           "Simulation", "__version__", "estimate", "make_problem", "simulate"]
+           "Simulation", "__version__", "estimate", "make_problem", "reanalyze", "simulate"]
 
 _WHERE = {
     "estimate": "rodforce.api", "make_problem": "rodforce.api",
@@ -34,10 +34,12 @@ _WHERE = {
     "InputError": "rodforce.errors", "LimitExceeded": "rodforce.errors",
     "simulate": "rodforce.solver.simulate", "Rod": "rodforce.solver.simulate",
     "PointLoad": "rodforce.solver.simulate", "Simulation": "rodforce.solver.simulate",
+    "reanalyze": "rodforce.app.reanalyze",
 }
 
 if TYPE_CHECKING:
     from rodforce.api import estimate, make_problem
+    from rodforce.app.reanalyze import reanalyze
     from rodforce.errors import InputError, LimitExceeded
     from rodforce.solver.problem import Force, Problem, Result
     from rodforce.solver.simulate import PointLoad, Rod, Simulation, simulate

@@ -52,9 +52,9 @@ from rodforce.solver.model.grid import grid_for_problem
 from rodforce.solver.problem import Result
 from rodforce.solver.search.window import best_path, best_span, best_track_path
 
-__all__ = ["MAX_WINDOW_FRAMES", "CommonGrid", "SequenceState", "Tracking", "WindowChoice", "decide",
-           "SequenceSession", "estimate_sequence", "pooled",
-           "solve_sequence"]
+__all__ = ["MAX_WINDOW_FRAMES", "CommonGrid", "SequenceSession", "SequenceState", "Tracking",
+           "WindowChoice", "decide", "estimate_sequence", "pooled", "prepare_frames",
+           "solve_sequence", "solve_targets"]
 
 MAX_WINDOW_FRAMES = 64
 MAX_POOLED_FORCES = 3
@@ -420,42 +420,61 @@ def solve_sequence(problems: Iterable, tracking: Tracking, grid_for: Callable | 
         for i, p in enumerate(items):
             out.append(p if isinstance(p, Exception) else _guard(state.push, i, p))
         return out, state.linker
+    prepared = prepare_frames(dict(enumerate(items)), grid_for)
+    linker = TrackLinker(tracking.max_drift_mm_per_frame)
+    out = []
+    for i, (res, early) in solve_targets(prepared, tracking, range(len(items))).items():
+        if isinstance(res, Result):
+            assign_tracks(linker, i, res, early)
+        out.append(res)
+    return out, linker
+
+
+def prepare_frames(items: dict[int, object], grid_for: Callable
+                   ) -> dict[int, FrameData | Exception]:
+    """Every frame of ``items`` ({sequence index: problem or exception}, in order)
+    prepared on the common grid, each warm-started from the previous good frame."""
     prepared: dict[int, FrameData | Exception] = {}
     warm = None
-    for i, p in enumerate(items):
+    for i, p in items.items():
         prepared[i] = p if isinstance(p, Exception) else _guard(
             lambda i_, p_, w_=warm: prepare_frame(i_, p_, grid_for(p_), w_), i, p)
         if isinstance(prepared[i], FrameData):
             warm = prepared[i].own_s_mm
-    good = [i for i in range(len(items)) if isinstance(prepared[i], FrameData)]
-    half = tracking.window_frames // 2
-    linker = TrackLinker(tracking.max_drift_mm_per_frame)
+    return prepared
+
+
+def solve_targets(prepared: dict[int, FrameData | Exception], tracking: Tracking,
+                  targets: Iterable[int]) -> dict[int, tuple[Result | Exception, list | None]]:
+    """The result of each target frame (in order) on its centred window of the good
+    frames of ``prepared``, with what :func:`assign_tracks` needs of its window
+    (:func:`earlier`); track ids are not assigned (a caller that splits a long recording
+    links them once, in frame order). A window's paths are shared by its targets."""
+    good = [i for i, fd in prepared.items() if isinstance(fd, FrameData)]
+    where = {i: k for k, i in enumerate(good)}
+    W, half = tracking.window_frames, tracking.window_frames // 2
     windows: dict = {}
-    out = []
-    for i in range(len(items)):
+    out: dict[int, tuple[Result | Exception, list | None]] = {}
+    for i in targets:
         fd = prepared[i]
         if not isinstance(fd, FrameData):
-            out.append(fd)
+            out[i] = (fd, None)
             continue
         t0 = time.perf_counter()
-        pos = good.index(i)
-        lo = max(0, min(pos - half, len(good) - tracking.window_frames))
-        ids = good[lo:lo + tracking.window_frames]
-        frames = [prepared[j] for j in ids if np.array_equal(prepared[j].grid, fd.grid)]
+        lo = max(0, min(where[i] - half, len(good) - W))
+        frames = [prepared[j] for j in good[lo:lo + W]
+                  if np.array_equal(prepared[j].grid, fd.grid)]
         target = frames.index(fd)
 
-        def run(frames=frames, target=target, t0=t0) -> Result:
+        def run(frames=frames, target=target, t0=t0, fd=fd) -> tuple[Result, list]:
             choice = decide(frames, target, tracking.max_drift_mm_per_frame, windows)
             res = finish_frame(frames, target, choice, tracking, t0)
-            res.certificate["_earlier"] = earlier(choice, frames, target)
-            return res
+            res.time_ms += fd.prep_ms
+            return res, earlier(choice, frames, target)
 
         res = _guard(lambda _i, _p: run(), i, None)
-        if isinstance(res, Result):
-            res.time_ms += fd.prep_ms
-            assign_tracks(linker, i, res, res.certificate.pop("_earlier"))
-        out.append(res)
-    return out, linker
+        out[i] = res if isinstance(res, tuple) else (res, None)
+    return out
 
 
 def _guard(fn, i, p):
