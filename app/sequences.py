@@ -3,7 +3,7 @@
 Shared by ``POST /v1/estimate/sequence``, ``/v1/stream`` and ``rodforce track``: a frame
 is validated and prepared like a single ``/v1/estimate`` request (its errors named
 ``frames[i].…``), the solver's sequence method
-(:mod:`rodforce.solver.methods.sequence`) solves them, and each result is rendered as a
+(:mod:`rodforce.solver.methods.sequence_runs`) solves them, and each result is rendered as a
 ``/v1/estimate`` reply with ``index``, ``id`` and ``t_s``.
 """
 
@@ -18,7 +18,7 @@ from rodforce.app.errors import ApiError
 from rodforce.app.render import estimate_response
 from rodforce.app.sequence_schemas import SequenceFrame, SequenceRequest, SequenceSettings
 from rodforce.errors import InputError
-from rodforce.solver.methods.sequence import SequenceSession, estimate_sequence
+from rodforce.solver.methods.sequence_runs import SequenceSession, estimate_sequence
 from rodforce.solver.methods.tracks import TrackLinker
 
 

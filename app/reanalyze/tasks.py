@@ -93,9 +93,9 @@ def make_tasks(rec: Loaded, settings: Settings, svc: Service, chunk_frames: int,
 
 def _chunkable(svc: Service, body: SequenceRequest, plan: list) -> np.ndarray | None:
     """The recording's common grid when it may be chunked (pooled centred windows, as
-    :func:`rodforce.solver.methods.sequence.estimate_sequence` decides from its first
+    :func:`rodforce.solver.methods.sequence_runs.estimate_sequence` decides from its first
     readable frame; the grid is the first frame's that has one), else None."""
-    from rodforce.solver.methods.sequence import pooled
+    from rodforce.solver.methods.sequence_runs import pooled
     from rodforce.solver.model.grid import grid_for_problem
 
     if body.tracking.causal:
@@ -184,19 +184,19 @@ def _solve_frame(svc: Service, data: dict) -> dict:
 def _solve_chunk(svc: Service, task: Task) -> tuple[list[dict], dict[int, list]]:
     """Frames ``[lo, hi)`` of a recording, solved from its frames ``[first, last)``.
 
-    :func:`rodforce.solver.methods.sequence.prepare_frames` and
-    :func:`~rodforce.solver.methods.sequence.solve_targets` on the chunk, with the
+    :func:`rodforce.solver.methods.sequence_runs.prepare_frames` and
+    :func:`~rodforce.solver.methods.sequence_runs.solve_targets` on the chunk, with the
     recording's global frame indices and common grid: every frame is prepared in order
     (each warm-started from the previous), and every target from ``first`` on is solved
     (those before ``lo`` are discarded: they fill the frames' caches of polished fits and
     the windows' shared paths as the whole run would). Track ids are not assigned here:
-    ``links[i]`` holds what :func:`rodforce.solver.methods.sequence.assign_tracks` would
+    ``links[i]`` holds what :func:`rodforce.solver.methods.sequence_runs.assign_tracks` would
     pass to the linker, ``[s_mm, side, magnitude_mN, earlier]``, and the client links
     them in frame order.
     """
-    from rodforce.solver.methods.sequence import (
+    from rodforce.solver.methods.sequence_frames import FrameData
+    from rodforce.solver.methods.sequence_runs import (
         CommonGrid,
-        FrameData,
         prepare_frames,
         solve_targets,
     )

@@ -8,9 +8,9 @@ import pytest
 from rodforce.errors import InputError
 from rodforce.solver.evaluation.sequences import make_sequences
 from rodforce.solver.methods.estimate import estimate
-from rodforce.solver.methods.sequence import (
+from rodforce.solver.methods.sequence import Tracking
+from rodforce.solver.methods.sequence_runs import (
     SequenceSession,
-    Tracking,
     estimate_sequence,
     solve_sequence,
 )
