@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
 
 from rodforce.app.messages import field_errors, join_field, loc_to_field, one_line  # noqa: F401
 from rodforce.errors import InputError, LimitExceeded
@@ -63,6 +64,22 @@ def from_input_error(exc: InputError, prefix: str = "") -> ApiError:
                          exc.setting.upper(), exc.hint)
     return invalid([{"field": join_field(prefix, exc.field), "message": exc.problem,
                      "type": "value_error"}])
+
+
+FRAME_INPUT_ERRORS = (ValidationError, InputError)
+"""What reading one frame of a batch or a sequence raises for bad input (besides an
+:class:`ApiError` for a server limit): :func:`frame_error` words it."""
+
+
+def frame_error(exc: Exception, prefix: str) -> ApiError:
+    """The error entry of one frame of a batch or a sequence whose input was refused:
+    pydantic's field errors, the solver's :class:`InputError` or a limit's
+    :class:`ApiError`, each field prefixed with ``prefix`` (``frames[i]``)."""
+    if isinstance(exc, ApiError):
+        return exc
+    if isinstance(exc, ValidationError):
+        return invalid(field_errors(exc.errors(), prefix))
+    return from_input_error(exc, prefix)
 
 
 def too_large(field: str, count: int, noun: str, limit: int, setting: str,

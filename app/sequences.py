@@ -11,13 +11,10 @@ from __future__ import annotations
 
 import time
 
-from pydantic import ValidationError
-
 from rodforce.app import errors
 from rodforce.app.errors import ApiError
 from rodforce.app.render import estimate_response
 from rodforce.app.sequence_schemas import SequenceFrame, SequenceRequest, SequenceSettings
-from rodforce.errors import InputError
 from rodforce.solver.methods.sequence_runs import SequenceSession, estimate_sequence
 from rodforce.solver.methods.tracks import TrackLinker
 
@@ -46,13 +43,8 @@ def frame_problem(svc, settings: SequenceSettings, raw, prefix: str):
     try:
         frame = SequenceFrame.model_validate(raw)
         return svc.prepare(settings.frame_request(frame), prefix)
-    except ValidationError as exc:
-        err = errors.invalid(errors.field_errors(exc.errors(), prefix))
-    except ApiError as exc:
-        err = exc
-    except InputError as exc:
-        err = errors.from_input_error(exc, prefix)
-    return FrameFailed(err), []
+    except (*errors.FRAME_INPUT_ERRORS, ApiError) as exc:
+        return FrameFailed(errors.frame_error(exc, prefix)), []
 
 
 def render(svc, base: dict, result, warnings: list[str], prefix: str,

@@ -16,8 +16,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from pydantic import ValidationError
-
 from rodforce.app import errors
 from rodforce.app.errors import ApiError
 from rodforce.app.metrics import Metrics
@@ -201,12 +199,8 @@ class Service:
                 _, req = body.frame_request(i)
                 nodes += req.centerline.n_points
                 problem, warnings = self.prepare(req, prefix)
-            except ValidationError as exc:
-                err = errors.invalid(errors.field_errors(exc.errors(), prefix))
-            except ApiError as exc:
-                err = exc
-            except InputError as exc:
-                err = errors.from_input_error(exc, prefix)
+            except (*errors.FRAME_INPUT_ERRORS, ApiError) as exc:
+                err = errors.frame_error(exc, prefix)
             else:
                 out = self.solve_frame(problem, warnings, prefix)
                 solve_ms += out.solve_ms

@@ -143,3 +143,13 @@ def problem_of_request(req: dict, index: int):
 
     shared = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
     return EstimateRequest(**shared, centerline=req["frames"][index]["centerline"]).to_problem()
+
+
+def without_timing(obj):
+    """``obj`` (a reply, JSON) without its ``time_ms`` fields, at any depth: two runs of the
+    same solve differ only there."""
+    if isinstance(obj, dict):
+        return {k: without_timing(v) for k, v in obj.items() if k != "time_ms"}
+    if isinstance(obj, list):
+        return [without_timing(v) for v in obj]
+    return obj

@@ -97,8 +97,12 @@ class WindowChoice:
 
     support: tuple[int, ...]
     spans: list[list[tuple[int, int]]]
-    scores: dict[int, float]
-    count: int
+    scores: dict[str, float]  # window score of each explanation ("0-2", "3")
+
+    @property
+    def count(self) -> int:
+        """Forces present at the target."""
+        return len(self.spans)
 
 
 def _reach(frames: list[FrameData], drift_mm: float) -> list[int]:
@@ -137,7 +141,7 @@ def decide(frames: list[FrameData], target: int, drift_mm: float,
     spans = [[(n, int(supports[n][labels[n].index(lab)])) for n in range(W)
               if lab in labels[n]] for lab in present]
     return WindowChoice(tuple(int(i) for i in supports[target]), spans,
-                        {k: v[0] for k, v in usable.items()}, len(present))
+                        {k: v[0] for k, v in usable.items()})
 
 
 def _window_options(frames: list[FrameData], target: int, drift_mm: float) -> dict:
@@ -280,7 +284,7 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
             fr, s, w = [], [], []
             for n, idx in span:
                 other = frames[n]
-                sup = _span_support(choice, frames, n, span)
+                sup = _span_support(choice, n)
                 pol = other.polished(sup)
                 k = sup.index(idx)
                 s_k = float(pol.s_mm[k])
@@ -311,8 +315,9 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
         "objective": "window cost: sum over the window's frames of the residual (σ² units) "
                      "of drift-bounded grid supports, friction relaxed, plus τ per contact "
                      "and κ per frame a contact is present",
-        "proven": "exact for up to two forces (dynamic programme over grid paths); a third "
-                  "force is the best given the pair's path; spans exact given the paths",
+        "proven": "exact for up to two forces that may appear and vanish (dynamic "
+                  "programme over grid paths); three forces by block coordinate descent "
+                  "from the best pair's path, not proven; their spans exact given the path",
         "window_frames": [frames[0].index, frames[-1].index],
         "causal": tracking.causal,
         "window_score_by_forces": {k: float(v) for k, v in choice.scores.items()},
@@ -327,11 +332,6 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
     return result
 
 
-def _span_support(choice: WindowChoice, frames, n: int, span) -> tuple[int, ...]:
+def _span_support(choice: WindowChoice, n: int) -> tuple[int, ...]:
     """The support present in window frame ``n`` among the target's forces."""
-    sup = []
-    for sp in choice.spans:
-        for m, idx in sp:
-            if m == n:
-                sup.append(idx)
-    return tuple(sorted(sup))
+    return tuple(sorted(idx for sp in choice.spans for m, idx in sp if m == n))

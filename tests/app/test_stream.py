@@ -25,7 +25,7 @@ from rodforce.app.middleware import ServiceMiddleware
 from rodforce.app.service import Service
 from rodforce.app.settings import Settings
 from rodforce.app.stream import Latest, close_reason
-from tests.helpers import fields_of, running_app
+from tests.helpers import fields_of, running_app, without_timing
 
 KEY = "stream key"
 TRACKING = {"window_frames": 3, "causal": True}
@@ -48,14 +48,6 @@ def request_body() -> dict:
 def _split(body: dict) -> tuple[dict, list[dict]]:
     settings = {k: v for k, v in body.items() if k != "frames"}
     return settings, body["frames"]
-
-
-def _without_timing(obj):
-    if isinstance(obj, dict):
-        return {k: _without_timing(v) for k, v in obj.items() if k != "time_ms"}
-    if isinstance(obj, list):
-        return [_without_timing(v) for v in obj]
-    return obj
 
 
 def _closed(ws) -> WebSocketDisconnect:
@@ -113,7 +105,7 @@ def test_stream_replies_equal_the_causal_sequence(client, request_body):
     assert batch["failed"] == 0
     streamed = [{k: v for k, v in rep.items() if k not in ("type", "skipped")}
                 for rep in replies]
-    assert _without_timing(streamed) == _without_timing(batch["frames"])
+    assert without_timing(streamed) == without_timing(batch["frames"])
     assert tracks["type"] == "tracks" and tracks["reason"] == "end"
     assert tracks["tracks"] == batch["tracks"] and len(tracks["tracks"]) >= 1
     assert (tracks["frames_received"], tracks["frames_solved"], tracks["frames_skipped"]) == \

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from rodforce.app.cli import main as cli_main
+from tests.helpers import without_timing
 
 
 @functools.cache
@@ -27,14 +28,6 @@ def request_body() -> dict:
     return copy.deepcopy(_request())
 
 
-def _without_timing(obj):
-    if isinstance(obj, dict):
-        return {k: _without_timing(v) for k, v in obj.items() if k != "time_ms"}
-    if isinstance(obj, list):
-        return [_without_timing(v) for v in obj]
-    return obj
-
-
 def test_track_prints_the_reply_of_the_sequence_route(client, request_body, tmp_path, capsys):
     src = tmp_path / "sequence.json"
     src.write_text(json.dumps(request_body))
@@ -50,7 +43,7 @@ def test_track_prints_the_reply_of_the_sequence_route(client, request_body, tmp_
     # the same code as POST /v1/estimate/sequence: the same reply, timing aside
     r = client.post("/v1/estimate/sequence", json=request_body)
     assert r.status_code == 200
-    assert _without_timing(reply) == _without_timing(r.json())
+    assert without_timing(reply) == without_timing(r.json())
 
 
 def test_track_exit_codes(request_body, tmp_path, capsys):
