@@ -197,6 +197,7 @@ def _solve_chunk(svc: Service, task: Task) -> tuple[list[dict], dict[int, list]]
     from rodforce.solver.methods.sequence_frames import FrameData
     from rodforce.solver.methods.sequence_runs import (
         CommonGrid,
+        link_inputs,
         prepare_frames,
         solve_targets,
     )
@@ -221,10 +222,7 @@ def _solve_chunk(svc: Service, task: Task) -> tuple[list[dict], dict[int, list]]
     for i in range(task.lo, task.hi):
         res, early = solved[i]
         if isinstance(res, Result):
-            links[i] = [[float(f.s_mm) for f in res.forces],
-                        [float(np.sign(f.normal_mN)) if len(f.force_mN) == 2 else 0.0
-                         for f in res.forces],
-                        [float(f.magnitude_mN) for f in res.forces], early]
+            links[i] = [*link_inputs(res), early]
             pos = where[i]
             if (pos - half < 0 < first) or (pos - half > len(good) - W and last < task.total):
                 res.warnings.append("reanalyze: this frame's window was cut at a chunk edge "

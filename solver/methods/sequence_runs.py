@@ -33,6 +33,7 @@ from rodforce.solver.model.grid import grid_for_problem
 from rodforce.solver.problem import Result
 
 __all__ = ["CommonGrid", "SequenceSession", "SequenceState", "assign_tracks", "earlier",
+           "link_inputs",
            "estimate_sequence", "pooled", "prepare_frames", "solve_sequence", "solve_targets"]
 
 
@@ -88,14 +89,20 @@ def earlier(choice: WindowChoice, frames: list[FrameData], target: int) -> list:
     return [out[k] for k in order]
 
 
+def link_inputs(result: Result) -> tuple[list[float], list[float], list[float]]:
+    """What the linker needs of a result's forces: ``s_mm``, side (2D: sign of the normal
+    part; 0 in 3D) and magnitude (mN), each (K,)."""
+    return ([float(f.s_mm) for f in result.forces],
+            [float(np.sign(f.normal_mN)) if len(f.force_mN) == 2 else 0.0
+             for f in result.forces],
+            [float(f.magnitude_mN) for f in result.forces])
+
+
 def assign_tracks(linker: TrackLinker, index: int, result: Result,
                   earlier_s: list | None = None) -> None:
     """Give the result's forces their track ids (in place); ``earlier_s`` (per force,
     :func:`earlier`) lets the window's own association link them."""
-    s = np.array([f.s_mm for f in result.forces])
-    side = np.array([np.sign(f.normal_mN) if len(f.force_mN) == 2 else 0.0
-                     for f in result.forces])
-    mag = np.array([f.magnitude_mN for f in result.forces])
+    s, side, mag = (np.array(v, dtype=float) for v in link_inputs(result))
     for f, tid in zip(result.forces, linker.link(index, s, side, mag, earlier_s), strict=True):
         f.track_id = tid
 
