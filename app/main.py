@@ -21,6 +21,7 @@ from fastapi.exceptions import RequestValidationError  # noqa: E402
 from fastapi.responses import JSONResponse  # noqa: E402
 from starlette.exceptions import HTTPException as StarletteHTTPException  # noqa: E402
 
+from rodforce import __version__ as VERSION  # noqa: E402  (the installed package's)
 from rodforce.app import errors  # noqa: E402
 from rodforce.app.errors import ApiError  # noqa: E402
 from rodforce.app.jsonlog import get_logger  # noqa: E402
@@ -31,7 +32,6 @@ from rodforce.app.service import Service  # noqa: E402
 from rodforce.app.settings import Settings  # noqa: E402
 from rodforce.app.stream import stream  # noqa: E402
 
-VERSION = "0.1.0"
 DESCRIPTION = """\
 Contact forces on a guidewire or catheter from its imaged centerline (linearized
 Cosserat rod). Units: mm, mN, N·mm². Arclength `s` is measured from the distal tip.

@@ -200,3 +200,9 @@ def test_request_log_line_has_ids_and_timings_but_no_coordinates(client, known):
     text = "\n".join(JsonFormatter().format(rec) for rec in cap.records)
     for x, y in known["centerline"]["points"][:50]:
         assert json.dumps(x) not in text and json.dumps(y) not in text
+
+
+def test_openapi_version_is_the_package_version(client):
+    from importlib.metadata import version
+
+    assert client.get("/openapi.json").json()["info"]["version"] == version("rodforce")
