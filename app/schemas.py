@@ -309,8 +309,14 @@ class ForceOut(BaseModel):
                                  "from the tip towards the base")
     ci95_mN: float = Field(..., description="Larger half-width of ci95_range_mN (mN)")
     ci95_range_mN: list[float] | None = Field(
-        None, description="95 % interval [lo, hi] of the magnitude (mN), profile "
-        "likelihood with friction; positions profiled out when they were estimated")
+        None, description="95 % interval [lo, hi] of the magnitude (mN): the range of |F| "
+        "over the profile-likelihood set with friction (positions profiled out when they "
+        "were estimated), widened by the model's own error and, where the data contradict "
+        "the friction rule, holding the answer without it")
+    identifiable: bool | None = Field(
+        None, description="false when the data do not pin the magnitude down to within "
+        "its own size (ci95_range_mN reaches 0 or is wider than magnitude_mN): a force "
+        "of undetermined size here, e.g. one of two forces pushing along the same line")
     s_ci95_range_mm: list[float] | None = Field(
         None, description="95 % interval [lo, hi] of s_mm (mm) when the position was "
         "estimated (convex, paper, global); null for known positions")

@@ -161,6 +161,15 @@ class Force:
     track_id: int | None = None
 
     @property
+    def identifiable(self) -> bool | None:
+        """Whether the data pin the magnitude down to within its own size: the 95 %
+        interval excludes 0 and is no wider than the magnitude (None without one)."""
+        if self.ci95_range_mN is None or not np.all(np.isfinite(self.ci95_range_mN)):
+            return None
+        lo, hi = self.ci95_range_mN
+        return bool(lo > 0.0 and hi - lo <= self.magnitude_mN)
+
+    @property
     def magnitude_mN(self) -> float:
         return float(np.linalg.norm(self.force_mN))
 
@@ -184,6 +193,7 @@ class Force:
             else [f(v) for v in self.ci95_range_mN],
             "s_ci95_range_mm": None if self.s_ci95_range_mm is None
             else [_number(v) for v in self.s_ci95_range_mm],
+            "identifiable": self.identifiable,
         }
         if self.track_id is not None:
             out["track_id"] = int(self.track_id)

@@ -19,8 +19,12 @@ from rodforce.solver.fit.small_qp import solve_small_qp
 from rodforce.solver.model.rod import Linearization, RodModel
 from rodforce.solver.uncertainty.intervals import (
     correlation_factor,
+    free_estimate,
+    hull,
     magnitude_intervals,
+    model_error_mN,
     position_augmented,
+    with_model_error,
 )
 from rodforce.solver.uncertainty.positions import profiled_intervals
 
@@ -67,6 +71,9 @@ class SupportFit:
     interval_inputs: tuple | None = field(default=None, repr=False)
     # 95 % interval [lo, hi] (K, 2) mm of each position, when the positions were estimated.
     s_ci95_range_mm: np.ndarray | None = None
+    # The data contradict the friction or sliding rule (:func:`friction_contradicted`):
+    # the intervals hold the answers with and without it.
+    rules_contradicted: bool = False
 
     def with_estimated_positions(
         self, model: RodModel, search: tuple[float, float] | None = None,
@@ -98,6 +105,14 @@ class SupportFit:
             g[at] += info * offset
         where = search if search is not None else (0.0, float(model.s[-1]))
         ranges, s_ranges = profiled_intervals(self.s_mm, H, g, x, sigma2, rows, where)
+        if self.rules_contradicted:
+            x_free = free_estimate(H, g)[1][:len(x)]
+            free, s_free = profiled_intervals(self.s_mm, H, g, x_free, sigma2,
+                                              unbounded_rows(len(self.s_mm), model.dim),
+                                              where)
+            ranges, s_ranges = hull(ranges, free), hull(s_ranges, s_free)
+        mags = np.linalg.norm(self.forces_mN, axis=1)
+        ranges = with_model_error(ranges, mags, model_error_mN(mags))
         return replace(self, ci95_range_mN=ranges, s_ci95_range_mm=s_ranges)
 
     def ci95_magnitude(self) -> np.ndarray:
@@ -300,6 +315,19 @@ def _solve_pattern(H, g, tangents, U, friction, sliding, sign, pattern) -> _QPRe
     return _QPResult(sol.x, sol.objective, G, h, Aeq, sol.backend, pattern, U)
 
 
+TINY = 1e-200
+
+
+def _flush_tiny(a: np.ndarray) -> np.ndarray:
+    return np.where(np.abs(a) < TINY, 0.0, a)
+
+
+def unbounded_rows(K: int, d: int) -> list[tuple[np.ndarray, np.ndarray, None, None]]:
+    """No constraint on any of the K forces' (d,) blocks (the rows of
+    :func:`per_force_rows` with every rule dropped)."""
+    return [(np.zeros((0, d)), np.zeros(0), None, None)] * K
+
+
 def per_force_rows(
     tangents: np.ndarray,
     normal_dirs: np.ndarray,
@@ -346,8 +374,10 @@ def fit_support(
         off = model.offset(lin)
         Ar = model.project(A)
         yr = model.project(model.y - off)
-        H = Ar.T @ Ar
-        g = Ar.T @ yr
+        # Underflowed entries (a wire straight to 1e-150 mm) break the QP solvers'
+        # scaling; nothing physical in mm and mN is this small.
+        H = _flush_tiny(Ar.T @ Ar)
+        g = _flush_tiny(Ar.T @ yr)
         tangents = model.tangents_at(lin, s_forces)
         guess = None if x_prev is None else x_prev.reshape(K, d)
         # Sides and sliding sign are enumerated on the first and the converged
@@ -388,17 +418,26 @@ def fit_support(
     n_rows = model.n * d
     n_active_dof = len(qp.x) + model.n_anchor_params
     sigma2 = rss / max(n_rows - n_active_dof, 1)
+    contradicted = []
     if friction.mu is not None or sliding.sliding != "unknown":
-        notes += friction_contradicted(Ar, yr, rss, sigma2, s_forces, friction, sliding)
+        contradicted = friction_contradicted(Ar, yr, rss, sigma2, s_forces, friction, sliding)
+    notes += contradicted
     # Correlated residuals (smooth segmentation error, pixels) widen the intervals.
     sigma2_ci = sigma2 * correlation_factor(Ar, resid_vec, H, qp.x, model.n, d,
                                             float(np.median(np.diff(model.s))))
     rows = per_force_rows(tangents, qp.normal_dirs, friction, sliding, qp.pattern[0])
     # Callers whose positions are estimated skip these: their intervals are taken with
     # the positions profiled out (:meth:`SupportFit.with_estimated_positions`).
-    ci_range = (magnitude_intervals(H, g, qp.x, sigma2_ci, rows) if intervals
-                else np.full((K, 2), np.nan))
     forces = qp.x.reshape(K, d)
+    ci_range = np.full((K, 2), np.nan)
+    if intervals:
+        ci_range = magnitude_intervals(H, g, qp.x, sigma2_ci, rows)
+        if contradicted:
+            x_free = free_estimate(H, g)[1]
+            ci_range = hull(ci_range, magnitude_intervals(H, g, x_free, sigma2_ci,
+                                                          unbounded_rows(K, d)))
+        mags = np.linalg.norm(forces, axis=1)
+        ci_range = with_model_error(ci_range, mags, model_error_mN(mags))
     residuals = np.linalg.norm(model.y.reshape(model.n, d) - fitted, axis=1)
     return SupportFit(
         s_mm=s_forces,
@@ -420,4 +459,5 @@ def fit_support(
         },
         warnings=notes,
         interval_inputs=(Ar, yr, rows, sigma2_ci),
+        rules_contradicted=bool(contradicted),
     )

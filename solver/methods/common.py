@@ -97,6 +97,18 @@ def forces_from_fit(fit: SupportFit) -> list[Force]:
     ]
 
 
+def identifiability_notes(forces: list[Force]) -> list[str]:
+    """A warning naming the forces whose size the data do not pin down
+    (:attr:`Force.identifiable` false)."""
+    loose = [f for f in forces if f.identifiable is False]
+    if not loose:
+        return []
+    where = ", ".join(f"{f.s_mm:.1f}" for f in loose)
+    return [f"forces: the data do not pin down the size of the force at s = {where} mm "
+            "(its 95 % interval reaches 0 or is wider than the force, identifiable: "
+            "false): read it as a force of undetermined size there"]
+
+
 def result_from_fit(fit: SupportFit, model: RodModel, method: str, t0: float,
                     cs=None, shift_prior=None) -> Result:
     """Render a support fit as a :class:`Result` (time measured from ``t0``, perf_counter).
@@ -111,9 +123,11 @@ def result_from_fit(fit: SupportFit, model: RodModel, method: str, t0: float,
         search = None if cs is None else (cs.search_range.lo_mm, cs.search_range.hi_mm)
         fit = fit.with_estimated_positions(model, search, shift_prior)
     res = fit.residuals_mm
-    warnings = list(fit.warnings) + fit_quality_warnings(fit.sigma_mm, model)
+    forces = forces_from_fit(fit)
+    warnings = (list(fit.warnings) + fit_quality_warnings(fit.sigma_mm, model)
+                + identifiability_notes(forces))
     return Result(
-        forces=forces_from_fit(fit),
+        forces=forces,
         rms_residual_mm=float(np.sqrt(np.mean(res**2))),
         max_residual_mm=float(res.max()),
         method=method,

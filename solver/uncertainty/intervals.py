@@ -11,10 +11,20 @@ switches sides from frame to frame. So the interval is a profile-likelihood one:
 where F̃_k is the unconstrained least-squares estimate, ``S_k = ((H⁻¹)_kk)⁻¹`` the
 information about F_k with every other force and the anchor profiled out, σ² the
 residual noise variance, and ``q_k`` the excess of the constrained estimate (so the
-set is never empty). The interval of the magnitude is the range of ``ĉ·F_k`` over that
-set, with ``ĉ`` the direction of the estimate. The extremes of a linear function over
-an ellipsoid cut by at most three half-spaces are found exactly by enumerating which
-half-spaces are active (closed form for each).
+set is never empty). The interval of the magnitude is the range of ``|F_k|`` over that
+set, bounded from outside through the extremes of ``c·F_k`` over a set of directions c
+(:func:`magnitude_range`); the extremes of a linear function over an ellipsoid cut by at
+most three half-spaces are found exactly by enumerating which half-spaces are active
+(closed form for each).
+
+Two things widen it after that (:mod:`rodforce.solver.fit.support_fit`):
+
+- the model's own error, a fraction of the frame's largest force
+  (:func:`model_error_mN`), combined in quadrature (:func:`with_model_error`);
+- where the data contradict the friction or sliding rule (the residual falls by more
+  than 30 σ² without it), the interval is the hull of the one under the rule and the one
+  without it (:func:`hull`): either the rule holds or the data are right, and the reply
+  cannot tell which.
 """
 
 from __future__ import annotations
@@ -103,9 +113,10 @@ def _extremes(P, S, x0, r2, c, N, b):
     return x, ok
 
 
-def interval(S, center, r2, c, G, h, A=None, b=None, P=None):
+def interval(S, center, r2, c, G, h, A=None, b=None, P=None, each=False):
     """Range (lo, hi) of cᵀx over the ellipsoid {(x−center)ᵀS(x−center) ≤ r2},
-    ``G x ≤ h`` and ``A x = b``. Returns (nan, nan) when the set is empty.
+    ``G x ≤ h`` and ``A x = b``. Returns (nan, nan) when the set is empty; with several
+    objectives every end is nan when one fails, unless ``each`` (then only that one).
 
     ``c`` (d,) gives two floats; ``c`` (C, d), several objectives over the same set,
     gives two arrays (C,), all ends solved in the same batches. ``P`` = S⁻¹ (the
@@ -155,6 +166,8 @@ def interval(S, center, r2, c, G, h, A=None, b=None, P=None):
         if m == 0:  # an end whose ellipsoid extreme is feasible is optimal there
             todo = np.flatnonzero(~np.isfinite(best))
     hi, lo = best[:len(c)], -best[len(c):]
+    if each:
+        return np.where(np.isfinite(lo), lo, np.nan), np.where(np.isfinite(hi), hi, np.nan)
     if not (np.all(np.isfinite(hi)) and np.all(np.isfinite(lo))):
         lo, hi = np.full(len(c), np.nan), np.full(len(c), np.nan)
     if single:
@@ -199,6 +212,136 @@ def checked_interval(S, center, r2, c, G, h, A=None, b=None, P=None):
             ends = [ci @ center - half, ci @ center + half]
         lo[i], hi[i] = ends
     return (float(lo[0]), float(hi[0])) if single else (lo, hi)
+
+
+def _directions_2d(count: int) -> np.ndarray:
+    a = 2 * np.pi * np.arange(count) / count
+    return np.stack([np.cos(a), np.sin(a)], 1)
+
+
+def _directions_3d(count: int) -> np.ndarray:
+    """A Fibonacci lattice of ``count`` unit vectors."""
+    i = np.arange(count) + 0.5
+    polar, turn = np.arccos(1 - 2 * i / count), np.pi * (1 + 5 ** 0.5) * i
+    return np.stack([np.cos(turn) * np.sin(polar), np.sin(turn) * np.sin(polar),
+                     np.cos(polar)], 1)
+
+
+MAGNITUDE_DIRECTIONS = {2: _directions_2d(72), 3: _directions_3d(300)}
+"""Unit directions over which the extremes of ``c·F`` bound those of ``|F|``."""
+COVER_COS = {2: float(np.cos(np.deg2rad(2.5))), 3: float(np.cos(np.deg2rad(9.5)))}
+"""cos of the largest angle from any unit vector to the nearest of those directions:
+2.5° for 72 even ones; 8.9° measured for the 300-point lattice (200 000 random vectors),
+taken as 9.5° (tests/solver/test_intervals.py checks the covering)."""
+
+
+def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0):
+    """Range (lo, hi) of ``|F|`` over the profile set, ``F`` the leading ``d`` of the
+    set's coordinates (``extra`` trailing ones, e.g. a position shift, are free).
+
+    ``ĉ·F`` (``ĉ`` the estimate's direction) is |F| only along ĉ: where the set is long
+    across ĉ (a tangential part the shape barely sees, two forces whose split it cannot
+    tell) the true |F| lies far outside the range of ĉ·F. Over a convex set,
+    ``min |F| = max_c min c·F`` (the distance to the origin, 0 if the set holds it) and
+    ``max |F| = max_c max c·F`` over unit c. Over :data:`MAGNITUDE_DIRECTIONS` the
+    second, divided by :data:`COVER_COS`, is an upper bound of the true maximum; the
+    first, refined from the best of those directions (:func:`_nearest`), a lower bound of
+    the true minimum: never narrower. A direction whose closed form fails on rounding
+    takes the ellipsoid's own extremes (wider).
+    """
+    c_hat = np.asarray(c_hat, float)
+    d = len(c_hat)
+    dirs = np.vstack([c_hat, MAGNITUDE_DIRECTIONS[d]])
+    c = np.hstack([dirs, np.zeros((len(dirs), extra))])
+    lo, hi = interval(S, center, r2, c, G, h, A, b, P, each=True)
+    bad = ~(np.isfinite(lo) & np.isfinite(hi))
+    if bad.any():
+        P = np.linalg.inv(S) if P is None else P
+        half = np.sqrt(max(r2, 0.0) * np.maximum(np.einsum("ca,ab,cb->c", c, P, c), 0.0))
+        lo = np.where(bad, c @ center - half, lo)
+        hi = np.where(bad, c @ center + half, hi)
+    lo_best = float(np.max(lo))
+    if lo_best > 0.0:  # the set excludes 0: refine the distance (see below)
+        lo_best = _nearest(S, center, r2, c[int(np.argmax(lo)), :d], lo_best, G, h, A, b, P,
+                           extra)
+    return max(lo_best, 0.0), max(float(np.max(hi[1:])) / COVER_COS[d], float(hi[0]), 0.0)
+
+
+def _around(u: np.ndarray, radius: float) -> np.ndarray:
+    """Unit directions at angles radius/2 and radius from ``u`` (2D: both sides; 3D:
+    eight around it)."""
+    if len(u) == 2:
+        a = np.arctan2(u[1], u[0]) + radius * np.array([-1.0, -0.5, 0.5, 1.0])
+        return np.stack([np.cos(a), np.sin(a)], 1)
+    v = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
+    v /= np.linalg.norm(v)
+    w = np.cross(u, v)
+    out = []
+    for a in (0.5 * radius, radius):
+        for b in 2 * np.pi * np.arange(8) / 8:
+            out.append(np.cos(a) * u + np.sin(a) * (np.cos(b) * v + np.sin(b) * w))
+    return np.array(out)
+
+
+def _nearest(S, center, r2, u, value, G, h, A, b, P, extra, rounds=8):
+    """The set's distance from 0, from below, refining the best direction ``u``.
+
+    ``f(c) = min over the set of c·F`` is concave and positively homogeneous, so on the
+    unit sphere where it is positive every local maximum is the global one (the
+    distance): a pattern search with a shrinking radius climbs to it; every value it
+    takes is a lower bound (weak duality), so it never overstates the lower end.
+    """
+    radius = np.deg2rad(5.0 if len(u) == 2 else 19.0)
+    for _ in range(rounds):
+        cand = _around(u, radius)
+        lo, _ = interval(S, center, r2, np.hstack([cand, np.zeros((len(cand), extra))]),
+                         G, h, A, b, P, each=True)
+        lo = np.where(np.isfinite(lo), lo, -np.inf)
+        j = int(np.argmax(lo))
+        if lo[j] > value:
+            u, value = cand[j], float(lo[j])
+        else:
+            radius /= 2.0
+    return value
+
+
+MODEL_ERROR_FRACTION = 0.005
+"""The linear model's own error on a force (95 %), as a fraction of the frame's largest
+force. Noise-free simulator frames, known positions, free and known anchor (seed 901,
+25 frames a family): the 95th percentile of |ΔF_k| / max_j |F_j| is 0.11 % (planar),
+0.14 % (soft tip), 0.27 % (3D), 0.44 % (three forces) and 1.2 % (pre-shaped). Without
+it a noise-free or nearly noise-free frame gets intervals of ±0.0x mN that miss the
+truth by 0.1–1 mN. Taking it through the fit like noise instead (a fraction of the
+predicted deflection times each force's standard error per mm) was tried: on two dead
+loads along one line, noise-free, it called every force unidentifiable where the
+errors were 1.3 % on average."""
+
+
+def model_error_mN(magnitudes: np.ndarray) -> np.ndarray:
+    """The model's own error on each magnitude (K,) mN, 95 %:
+    ``MODEL_ERROR_FRACTION · max_j |F_j|`` (the error of one force leaks into the
+    others through the shape they share)."""
+    magnitudes = np.asarray(magnitudes, dtype=float)
+    top = float(np.max(magnitudes)) if len(magnitudes) else 0.0
+    return np.full(len(magnitudes), MODEL_ERROR_FRACTION * top)
+
+
+def with_model_error(ranges: np.ndarray, magnitudes: np.ndarray,
+                     model_mN: np.ndarray) -> np.ndarray:
+    """Intervals (K, 2) mN widened by the model's own error ``model_mN`` (K,)
+    (:func:`model_error_mN`): each half-width combined with it in quadrature, as
+    independent errors add."""
+    ranges = np.asarray(ranges, dtype=float)
+    magnitudes = np.asarray(magnitudes, dtype=float)
+    model = np.asarray(model_mN, dtype=float)
+    below = np.sqrt(np.maximum(magnitudes - ranges[:, 0], 0.0) ** 2 + model ** 2)
+    above = np.sqrt(np.maximum(ranges[:, 1] - magnitudes, 0.0) ** 2 + model ** 2)
+    return np.stack([np.maximum(magnitudes - below, 0.0), magnitudes + above], 1)
+
+
+def hull(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest intervals (K, 2) holding both ``a`` and ``b`` (K, 2)."""
+    return np.stack([np.minimum(a[:, 0], b[:, 0]), np.maximum(a[:, 1], b[:, 1])], 1)
 
 
 def free_estimate(H: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -278,7 +421,8 @@ def magnitude_intervals(
     sigma2: float,
     rows_for: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
 ) -> np.ndarray:
-    """95 % magnitude intervals (K, 2) in mN, [lo, hi] per force.
+    """95 % magnitude intervals (K, 2) in mN, [lo, hi] per force: the range of |F_k|
+    over its profile set (:func:`magnitude_range`).
 
     Parameters
     ----------
@@ -299,25 +443,31 @@ def magnitude_intervals(
         f_hat = x_hat[k * d:(k + 1) * d]
         nrm = np.linalg.norm(f_hat)
         c = f_hat / nrm if nrm > 0 else np.eye(d)[0]
-        lo, hi = block_interval(Hinv, x_free, np.arange(k * d, (k + 1) * d), f_hat, sigma2,
-                                c, *rows_for[k])
-        out[k] = (max(lo, 0.0), max(hi, 0.0))
+        S, center, r2, P = profile_set(Hinv, x_free, np.arange(k * d, (k + 1) * d), f_hat,
+                                       sigma2)
+        out[k] = magnitude_range(S, center, r2, c, *rows_for[k], P=P)
     return out
 
 
-def block_interval(Hinv, x_free, idx, z_hat, sigma2, c, G, h, A=None, b=None):
-    """Range of ``c·z`` over the profile set of the unknowns ``idx`` (all others
-    profiled out): ``(z − z̃)ᵀ S (z − z̃) ≤ q + χ²₁(0.95) σ²`` with ``S = ((H⁻¹)_idx)⁻¹``,
-    ``z̃`` the unconstrained estimate and ``q`` the excess of the constrained one
-    ``z_hat`` (so the set holds it), cut by the block's rows ``G z ≤ h``, ``A z = b``.
-    ``c`` (len(idx),) or (C, len(idx)), as :func:`checked_interval`."""
+def profile_set(Hinv, x_free, idx, z_hat, sigma2):
+    """The profile set of the unknowns ``idx`` (all others profiled out) as an ellipsoid
+    ``(z − z̃)ᵀ S (z − z̃) ≤ r²`` with ``S = ((H⁻¹)_idx)⁻¹``, ``z̃`` the unconstrained
+    estimate and ``r² = q + χ²₁(0.95) σ²``, ``q`` the excess of the constrained estimate
+    ``z_hat`` (so the set holds it). Returns (S, z̃, r², P = S⁻¹)."""
     P = Hinv[np.ix_(idx, idx)]
     P = 0.5 * (P + P.T)
     S = np.linalg.pinv(P)
     S = 0.5 * (S + S.T)
     e = z_hat - x_free[idx]
-    return checked_interval(S, x_free[idx], e @ S @ e + CHI2_1_95 * sigma2, c, G, h, A, b,
-                            P=P)
+    return S, x_free[idx], float(e @ S @ e + CHI2_1_95 * sigma2), P
+
+
+def block_interval(Hinv, x_free, idx, z_hat, sigma2, c, G, h, A=None, b=None):
+    """Range of ``c·z`` over the profile set of the unknowns ``idx``
+    (:func:`profile_set`), cut by the block's rows ``G z ≤ h``, ``A z = b``. ``c``
+    (len(idx),) or (C, len(idx)), as :func:`checked_interval`."""
+    S, center, r2, P = profile_set(Hinv, x_free, idx, z_hat, sigma2)
+    return checked_interval(S, center, r2, c, G, h, A, b, P=P)
 
 
 def position_augmented(

@@ -15,7 +15,7 @@ force's nearly unobservable tangential part trades against its position and the
 intervals of strong forces came out ~5× wider than their errors.
 
 The magnitude intervals of these methods come from the same set (the range of
-``ĉ·F_k`` over it), in the same batch of closed-form extremes.
+``|F_k|`` over it).
 
 What it does not see: a second, distant minimum of the residual along ``s`` (a weak
 force fitted to the noise at another place). A scan of each contact over a 1 mm grid
@@ -29,7 +29,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from rodforce.solver.uncertainty.intervals import block_interval, free_estimate
+from rodforce.solver.uncertainty.intervals import (
+    checked_interval,
+    free_estimate,
+    magnitude_range,
+    profile_set,
+)
 
 
 def profiled_intervals(
@@ -44,10 +49,10 @@ def profiled_intervals(
     """95 % intervals of each estimated force's magnitude (K, 2) mN and arclength (K, 2)
     mm, ``[lo, hi]``, over the same profile set of ``(F_k, δs_k)``.
 
-    The magnitude interval is the range of ``ĉ·F_k`` (``ĉ`` the estimate's direction)
-    over that set, as :func:`rodforce.solver.uncertainty.intervals.magnitude_intervals` with the
-    positions
-    profiled out; both come from one batch of closed-form extremes per force.
+    The magnitude interval is the range of ``|F_k|`` over that set
+    (:func:`rodforce.solver.uncertainty.intervals.magnitude_range`), as
+    :func:`rodforce.solver.uncertainty.intervals.magnitude_intervals` with the positions
+    profiled out.
 
     Parameters
     ----------
@@ -76,14 +81,13 @@ def profiled_intervals(
     for k in range(K):
         idx = np.r_[k * d:(k + 1) * d, K * d + k]
         f_hat = x_hat[k * d:(k + 1) * d]
-        c = np.zeros((2, d + 1))
-        c[0, :d] = f_hat / mag[k] if mag[k] > 0 else np.eye(d)[0]
-        c[1, d] = 1.0
+        c_hat = f_hat / mag[k] if mag[k] > 0 else np.eye(d)[0]
         G, h, A, b = rows_for[k]
-        lo, hi = block_interval(Hinv, x_free, idx, np.r_[f_hat, 0.0], sigma2, c,
-                                _lift(G, d), h, None if A is None else _lift(A, d), b)
-        mags[k] = max(lo[0], 0.0), max(hi[0], 0.0)
-        pos[k] = s_hat[k] + lo[1], s_hat[k] + hi[1]
+        G, A = _lift(G, d), None if A is None else _lift(A, d)
+        S, center, r2, P = profile_set(Hinv, x_free, idx, np.r_[f_hat, 0.0], sigma2)
+        mags[k] = magnitude_range(S, center, r2, c_hat, G, h, A, b, P=P, extra=1)
+        lo, hi = checked_interval(S, center, r2, np.eye(d + 1)[d], G, h, A, b, P=P)
+        pos[k] = s_hat[k] + lo, s_hat[k] + hi
     return mags, np.clip(pos, float(search[0]), float(search[1]))
 
 

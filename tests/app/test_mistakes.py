@@ -15,6 +15,7 @@ import pytest
 
 from rodforce.app.cli import main as cli
 from tests.helpers import EXAMPLES
+from tests.solver.test_input_checks import jtip_frame
 
 KNOWN = json.loads((EXAMPLES / "frame_known.json").read_text())
 UNKNOWN = json.loads((EXAMPLES / "frame_unknown.json").read_text())
@@ -103,6 +104,80 @@ def test_pixels_sent_as_mm(client, tmp_path, capsys):
     _warned(client, tmp_path, capsys, whole, r"every coordinate is a whole number")
 
 
+def _units_warnings(reply: dict) -> list[str]:
+    return [w for w in reply["warnings"] if w.startswith("centerline.units")]
+
+
+def _scaled(body: dict, per_mm: float) -> dict:
+    """``body`` with every coordinate and position in a unit of ``per_mm`` per mm."""
+    out = copy.deepcopy(body)
+    out["centerline"]["points"] = (np.asarray(body["centerline"]["points"]) * per_mm).tolist()
+    rest = body["instrument"].get("rest_shape")
+    if rest:
+        out["instrument"]["rest_shape"]["points"] = (np.asarray(rest["points"]) * per_mm
+                                                     ).tolist()
+    out["contacts"]["known_positions_mm"] = [s * per_mm
+                                             for s in body["contacts"]["known_positions_mm"]]
+    return out
+
+
+def _jtip() -> dict:
+    """A J-tipped wire (R = 2 mm at rest, 10 mN at 60 mm, 0.1 mm noise), in mm."""
+    points, rest = jtip_frame(2.0)
+    body = copy.deepcopy(KNOWN)
+    body["centerline"]["points"] = (points + np.random.default_rng(2).normal(
+        0.0, 0.1, points.shape)).tolist()
+    body["instrument"]["rest_shape"] = {"points": rest.tolist()}
+    body["contacts"]["known_positions_mm"] = [60.0]
+    body["friction"] = {"coefficient": 0.3, "sliding": "unknown"}
+    return body
+
+
+def _distal_40mm() -> dict:
+    """The distal 40 mm of the example with 0.25 mm of noise (a coarse segmentation), mm."""
+    pts = np.asarray(KNOWN["centerline"]["points"])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    pts = pts[s <= 40.0]
+    body = copy.deepcopy(KNOWN)
+    body["centerline"]["points"] = (pts + np.random.default_rng(4).normal(
+        0.0, 0.2, pts.shape)).tolist()
+    body["contacts"]["known_positions_mm"] = [20.0]
+    return body
+
+
+def test_coordinates_in_cm_sent_as_mm(client, tmp_path, capsys):
+    # a J-tipped wire is plausible in mm ...
+    jtip = _jtip()
+    r = client.post("/v1/estimate", json=jtip)
+    assert r.status_code == 200 and _units_warnings(r.json()) == [], r.text
+    # ... in cm its hook is 0.2 mm across: tighter than any wire bends
+    cm = _scaled(jtip, 0.1)
+    reply = _warned(client, tmp_path, capsys, cm, r"^centerline\.units: the centerline bends "
+                    r"with a radius of 0\.\d+ mm at 0\.\d mm from the tip, tighter than a "
+                    r"guidewire or catheter bends without kinking \(1 mm\); if the coordinates "
+                    r"are in cm or inches, convert them to mm")
+    assert not [w for w in reply["warnings"] if w.startswith("forces: ")]  # 1 N: no hint
+    # the example frame bends no tighter than 80 mm (8 in cm): its forces give cm away
+    _warned(client, tmp_path, capsys, _scaled(KNOWN, 0.1),
+            r"^forces: \d+ mN is more than a guidewire or catheter can bear")
+
+
+def test_coordinates_in_tenths_of_a_mm_sent_as_mm(client, tmp_path, capsys):
+    # the distal 40 mm of the example, coarsely segmented, is plausible in mm ...
+    body = _distal_40mm()
+    r = client.post("/v1/estimate", json=body)
+    assert r.status_code == 200 and _units_warnings(r.json()) == [], r.text
+    # ... in 0.1 mm (or pixels of 0.1 mm): 400 mm long, so only its noise tells
+    reply = _warned(client, tmp_path, capsys, _scaled(body, 10.0),
+                    r"^centerline\.units: the points scatter by [\d.]+ mm per coordinate "
+                    r"\(fit\.point_noise_mm\), more than the segmentation of a fluoroscopy "
+                    r"image errs")
+    quoted = float(re.search(r"scatter by ([\d.]+) mm", _units_warnings(reply)[0]).group(1))
+    assert quoted == pytest.approx(reply["fit"]["point_noise_mm"], rel=5e-3)
+    assert 1.5 < quoted < 3.5
+    assert len(_units_warnings(reply)) == 1  # not the length: the noise
+
+
 def test_unknown_solver_is_refused_whatever_the_method(client, tmp_path, capsys):
     for base in (KNOWN, UNKNOWN):
         _refused(client, tmp_path, capsys, {**base, "solver": "no-such-solver"}, "solver",
@@ -170,7 +245,8 @@ def test_the_fit_warning_quotes_the_numbers_of_its_reply(client, tmp_path, capsy
 
 def test_every_warning_names_a_field_and_is_one_sentence(client):
     bodies = [KNOWN, UNKNOWN, {**KNOWN, "solver": "osqp"},
-              {**KNOWN, "contacts": {"known_positions_mm": [47.6]}}]
+              {**KNOWN, "contacts": {"known_positions_mm": [47.6]}},
+              _scaled(_jtip(), 0.1), _scaled(_distal_40mm(), 10.0)]
     fields = ("centerline.", "instrument.", "contacts.", "friction.", "friction:", "solver",
               "method",
               "fit:", "forces:", "time_limit_ms", "anchor", "global:", "convex:", "paper:")
@@ -178,3 +254,45 @@ def test_every_warning_names_a_field_and_is_one_sentence(client):
         for w in client.post("/v1/estimate", json=body).json()["warnings"]:
             assert w.startswith(fields), w
             assert w.count(". ") == 0 and not w.endswith("."), w
+
+
+def _dead_load_body(two_forces: bool, mu: float | None, seed: int) -> tuple[dict, np.ndarray]:
+    """A simulated wire bent by dead loads pushing nearly along it (known positions,
+    0.1 mm noise) as a request, and the true magnitudes (mN)."""
+    from rodforce.solver.evaluation.extreme import dead_load_case
+
+    rng = np.random.default_rng(seed)
+    case = dead_load_case(rng, two_forces=two_forces)
+    pts = case.noisy_points(0.1, rng)
+    body = {"centerline": {"points": pts.tolist()},
+            "instrument": {"bending_stiffness_Nmm2": 600.0},
+            "contacts": {"known_positions_mm": [float(s) for s in case.true_s_mm]},
+            "friction": {"coefficient": mu}, "method": "known"}
+    return body, np.linalg.norm(case.true_forces_mN, axis=1)
+
+
+def test_a_friction_rule_the_shape_contradicts_is_said_and_the_interval_holds_both(
+        client, tmp_path, capsys):
+    body, true = _dead_load_body(False, 0.3, 12)
+    reply = _warned(client, tmp_path, capsys, body,
+                    r"^friction: the shape wants tangential forces at s = [\d.]+ mm that "
+                    r"friction\.coefficient 0\.3 forbid")
+    (force,) = reply["forces"]
+    lo, hi = force["ci95_range_mN"]
+    assert abs(force["magnitude_mN"] - true[0]) > 0.1 * true[0]  # the rule's answer is off
+    assert lo <= true[0] <= hi  # and the interval says how far
+
+
+def test_two_loads_along_one_line_are_marked_not_identifiable(client, tmp_path, capsys):
+    body, true = _dead_load_body(True, None, 12)
+    reply = _warned(client, tmp_path, capsys, body,
+                    r"^forces: the data do not pin down the size of the force at s = "
+                    r"[\d.]+, [\d.]+ mm .*identifiable: false")
+    assert [f["identifiable"] for f in reply["forces"]] == [False, False]
+    for f, m in zip(reply["forces"], true, strict=True):
+        lo, hi = f["ci95_range_mN"]
+        assert lo <= m <= hi and hi - lo > f["magnitude_mN"]
+    # the example's well-seen contacts stay identifiable and get no such warning
+    known = client.post("/v1/estimate", json=KNOWN).json()
+    assert all(f["identifiable"] for f in known["forces"])
+    assert not [w for w in known["warnings"] if w.startswith("forces:")]

@@ -34,11 +34,16 @@ def _random_problem(rng, K: int, d: int):
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_block_reduction_matches_a_conic_solver_on_the_full_problem(d) -> None:
-    """Each interval is the range of δs_k (and of ĉ·F_k, the magnitude) over the full
-    profile set, solved directly: {z : (z − z*)ᵀ H (z − z*) ≤ q_k + χ²₁ σ², force k's
-    rows}, every other force and shift free (z* the unconstrained optimum); CVXPY +
-    Clarabel, no Schur complement."""
+    """Each interval against the full profile set, solved directly:
+    {z : (z − z*)ᵀ H (z − z*) ≤ q_k + χ²₁ σ², force k's rows}, every other force and
+    shift free (z* the unconstrained optimum); CVXPY + Clarabel, no Schur complement.
+    The position's interval is the range of δs_k exactly; the magnitude's holds the
+    range of |F_k|: its lower end is the set's distance from 0 (convex, solved) or just
+    below, its upper end above the maximum of c·F_k for the estimate's direction and
+    random ones, and below the ellipsoid's farthest point over the covering cosine."""
     import cvxpy as cp
+
+    from rodforce.solver.uncertainty.intervals import COVER_COS
 
     rng = np.random.default_rng(11 + d)
     sigma2 = 0.01
@@ -50,7 +55,8 @@ def test_block_reduction_matches_a_conic_solver_on_the_full_problem(d) -> None:
         z_star = np.linalg.solve(H, g)
         for k in range(K):
             idx = np.r_[k * d:(k + 1) * d, K * d + k]
-            S = np.linalg.inv(np.linalg.inv(H)[np.ix_(idx, idx)])
+            P = np.linalg.inv(H)[np.ix_(idx, idx)]
+            S = np.linalg.inv(P)
             f_hat = x_hat[k * d:(k + 1) * d]
             e = np.r_[f_hat, 0.0] - z_star[idx]
             bound = e @ S @ e + CHI2_1_95 * sigma2
@@ -58,19 +64,28 @@ def test_block_reduction_matches_a_conic_solver_on_the_full_problem(d) -> None:
             G, h, _, _ = rows[k]
             cons = [cp.quad_form(z - z_star, cp.psd_wrap(H)) <= bound]
             cons += [G @ z[k * d:(k + 1) * d] <= h] if len(G) else []
-            c_hat = f_hat / np.linalg.norm(f_hat)
-            for got, objective, offset in ((pos[k], z[K * d + k], s_hat[k]),
-                                           (mags[k], c_hat @ z[k * d:(k + 1) * d], 0.0)):
-                ends = []
-                for sense in (cp.Minimize, cp.Maximize):
-                    prob = cp.Problem(sense(objective), cons)
-                    prob.solve(solver=cp.CLARABEL)
-                    assert prob.status == "optimal"
-                    ends.append(offset + prob.value)
-                if offset == 0.0:  # a magnitude is never reported below zero
-                    ends = [max(v, 0.0) for v in ends]
-                tol = 1e-5 * max(1.0, ends[1] - ends[0])
-                assert abs(got[0] - ends[0]) < tol and abs(got[1] - ends[1]) < tol
+
+            def solve(sense, objective, cons=cons):
+                prob = cp.Problem(sense(objective), cons)
+                prob.solve(solver=cp.CLARABEL)
+                assert prob.status == "optimal"
+                return float(prob.value)
+
+            lo_s = solve(cp.Minimize, z[K * d + k]) + s_hat[k]
+            hi_s = solve(cp.Maximize, z[K * d + k]) + s_hat[k]
+            tol = 1e-5 * max(1.0, hi_s - lo_s)
+            assert abs(pos[k, 0] - lo_s) < tol and abs(pos[k, 1] - hi_s) < tol
+
+            F = z[k * d:(k + 1) * d]
+            nearest = solve(cp.Minimize, cp.norm(F))
+            width = mags[k, 1] - mags[k, 0]
+            assert nearest - 0.05 * width - 1e-6 <= mags[k, 0] <= nearest + 1e-6
+            c_all = np.vstack([f_hat / np.linalg.norm(f_hat), rng.normal(size=(4, d))])
+            for c in c_all / np.linalg.norm(c_all, axis=1, keepdims=True):
+                assert mags[k, 1] >= solve(cp.Maximize, c @ F) - 1e-6 * max(1.0, width)
+            far = np.linalg.norm(z_star[idx][:d]) + np.sqrt(
+                bound * np.linalg.eigvalsh(P[:d, :d]).max())
+            assert mags[k, 1] <= far / COVER_COS[d] + 1e-9
 
 
 def test_unconstrained_interval_is_the_profile_quadratic() -> None:

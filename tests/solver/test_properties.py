@@ -91,6 +91,8 @@ def test_rigid_motion_rotates_forces(points, angle, shift) -> None:
 # starting from the normal-plane fit, rodforce.solver.fit.support_fit._normal_plane_fit).
 @example(bent_shape(0.1, -0.4, 1e-5), 0.0, 1.0)
 @example(bent_shape(0.01, -0.15, 1e-3), np.pi, 1.0)
+# Straight to 1e-159 mm: the normal equations held subnormal numbers the QP could not scale.
+@example(bent_shape(0.0, 1.1858329669824291e-160, 0.0), 0.0, 0.0)
 def test_rigid_rotation_in_3d(points, yaw, pitch) -> None:
     p3 = np.column_stack([points, np.zeros(len(points))])
     cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)

@@ -1,0 +1,90 @@
+"""Magnitude intervals: the range of |F| over the profile set, the model's own error, the
+hull where the data contradict the friction rule (rodforce.solver.uncertainty.intervals)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rodforce.solver.uncertainty.intervals import (
+    COVER_COS,
+    MAGNITUDE_DIRECTIONS,
+    MODEL_ERROR_FRACTION,
+    hull,
+    magnitude_range,
+    model_error_mN,
+    with_model_error,
+)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_directions_cover_the_sphere_within_the_stated_angle(d) -> None:
+    u = np.random.default_rng(0).normal(size=(100_000, d))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    nearest = np.max(u @ MAGNITUDE_DIRECTIONS[d].T, axis=1)
+    assert nearest.min() >= COVER_COS[d]
+
+
+def _points_inside(S, center, r2, G, h, rng, count=200_000):
+    """Points filling the ellipsoid (uniform in its ball image) that satisfy G x ≤ h."""
+    d = len(center)
+    L = np.linalg.cholesky(np.linalg.inv(S))
+    u = rng.normal(size=(count, d))
+    u *= (rng.uniform(size=(count, 1)) ** (1 / d)) / np.linalg.norm(u, axis=1, keepdims=True)
+    x = center + np.sqrt(r2) * u @ L.T
+    return x[np.all(x @ G.T <= h + 1e-12, axis=1)] if len(G) else x
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_range_of_the_magnitude_holds_every_point_of_the_set(d) -> None:
+    """Sampled points of the set, cut by a friction-like cone, have |F| inside the range,
+    and the range's ends are near the sampled extremes (it is not merely wide)."""
+    rng = np.random.default_rng(7 + d)
+    checked = 0
+    for _ in range(30):
+        M = rng.normal(size=(d, d))
+        # elongated sets, as a barely observable tangential part gives
+        S = M @ np.diag(10.0 ** rng.uniform(-3, 1, d)) @ M.T + 1e-6 * np.eye(d)
+        center = rng.normal(size=d) * 3
+        r2 = float(rng.uniform(0.5, 4.0))
+        t = rng.normal(size=d)
+        t /= np.linalg.norm(t)
+        n = rng.normal(size=d)
+        n -= (n @ t) * t
+        n /= np.linalg.norm(n)
+        G = np.stack([t - 0.3 * n, -t - 0.3 * n]) if rng.uniform() < 0.5 else np.zeros((0, d))
+        h = np.zeros(len(G))
+        x = _points_inside(S, center, r2, G, h, rng)
+        if len(x) < 1000:
+            continue
+        checked += 1
+        norms = np.linalg.norm(x, axis=1)
+        c_hat = x[0] / np.linalg.norm(x[0])
+        lo, hi = magnitude_range(S, center, r2, c_hat, G, h)
+        assert lo <= norms.min() + 1e-9 and hi >= norms.max() - 1e-9
+        span = norms.max() - norms.min()
+        assert lo >= norms.min() - 0.05 * span - 1e-3
+        assert hi <= norms.max() / COVER_COS[d] + 0.05 * span + 1e-3
+    assert checked >= 15
+
+
+def test_model_error_adds_in_quadrature() -> None:
+    mags = np.array([100.0, 10.0])
+    got = with_model_error(np.array([[99.0, 101.0], [10.0, 10.0]]), mags, np.array([0.5, 2.0]))
+    assert got[0, 1] - 100.0 == pytest.approx(np.hypot(1.0, 0.5))
+    assert 10.0 - got[1, 0] == pytest.approx(2.0)  # a zero-width interval gets the model's
+    assert got[1, 1] - 10.0 == pytest.approx(2.0)
+    assert np.all(with_model_error(np.array([[0.5, 2.0]]), np.array([1.0]),
+                                   np.array([3.0]))[:, 0] == 0.0)
+
+
+def test_model_error_is_a_fraction_of_the_largest_force() -> None:
+    got = model_error_mN(np.array([100.0, 10.0]))
+    assert np.allclose(got, MODEL_ERROR_FRACTION * 100.0)
+    assert model_error_mN(np.zeros(0)).shape == (0,)
+
+
+def test_hull_holds_both() -> None:
+    a = np.array([[1.0, 2.0], [5.0, 6.0]])
+    b = np.array([[1.5, 3.0], [4.0, 5.5]])
+    assert np.array_equal(hull(a, b), [[1.0, 3.0], [4.0, 6.0]])
