@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 for _v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
@@ -26,27 +25,15 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rodforce.solver.evaluation.extreme import dead_load_cases  # noqa: E402
-from rodforce.solver.evaluation.runs import run_case  # noqa: E402
+from rodforce.solver.evaluation.extreme import dead_load_cases, interval_outcomes  # noqa: E402
 
 
-def measure(cases, mu, sigma_mm, seed=5) -> dict:
-    rng = np.random.default_rng(seed)
-    hit, err, loose, half = [], [], [], []
-    for case in cases:
-        case = replace(case, mu=mu)
-        pts = case.noisy_points(sigma_mm, rng) if sigma_mm > 0 else case.sim.points_mm
-        res, _ = run_case(case, pts, method="known")
-        for force, true in zip(res.forces, case.true_forces_mN, strict=True):
-            mag = float(np.linalg.norm(true))
-            lo, hi = force.ci95_range_mN
-            hit.append(lo <= mag <= hi)
-            err.append(abs(force.magnitude_mN - mag) / mag)
-            loose.append(force.identifiable is False)
-            half.append((hi - lo) / 2 / force.magnitude_mN if force.magnitude_mN else np.inf)
-    return {"forces": len(hit), "coverage_pct": 100 * float(np.mean(hit)),
-            "rel_error_pct": 100 * float(np.mean(err)), "not_identifiable": int(sum(loose)),
-            "median_half_width_pct": 100 * float(np.median(half))}
+def measure(cases, mu, sigma_mm) -> dict:
+    out = interval_outcomes(cases, mu, sigma_mm)
+    return {"forces": len(out["covered"]), "coverage_pct": 100 * float(out["covered"].mean()),
+            "rel_error_pct": 100 * float(out["relative_error"].mean()),
+            "not_identifiable": int((~out["identifiable"]).sum()),
+            "median_half_width_pct": 100 * float(np.median(out["half_width"]))}
 
 
 def main() -> None:

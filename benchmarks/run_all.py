@@ -44,6 +44,7 @@ def _benchmarks(results: Path) -> list[tuple[str, str, list[str]]]:
         ("solvers", "solvers.py", ["--quick"]),
         ("latency", "latency.py", ["--quick"]),
         ("sequence", "sequence.py", ["--per-scenario", "1"]),
+        ("extreme", "extreme.py", ["--cases", "4"]),
         ("reanalyze", "reanalyze.py", []),
     ]
 

@@ -17,8 +17,11 @@ would send (0.3 by default), which these loads are not bound by.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
+from rodforce.solver.evaluation.runs import run_case
 from rodforce.solver.evaluation.synthetic import Case, bend_angle_deg, self_contact
 from rodforce.solver.simulate.rod import PointLoad, Rod, simulate
 
@@ -95,3 +98,27 @@ def dead_load_cases(seed: int, count: int, **kw) -> list[Case]:
     fixed = kw.pop("two_forces", None)
     return [dead_load_case(rng, two_forces=bool(i % 2) if fixed is None else fixed, **kw)
             for i in range(count)]
+
+
+def interval_outcomes(cases: list[Case], mu: float | None, sigma_mm: float,
+                      seed: int = 5) -> dict[str, np.ndarray]:
+    """``known`` (free anchor) on each case seen with ``sigma_mm`` white noise and the
+    friction coefficient ``mu`` sent, per true force (F,): ``covered`` (the magnitude's
+    95 % interval holds the simulator's), ``relative_error`` (|Δ|F|| / |F|),
+    ``identifiable`` (the reply's flag) and ``half_width`` (half the interval over the
+    estimate)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for case in cases:
+        case = replace(case, mu=mu)
+        pts = case.noisy_points(sigma_mm, rng) if sigma_mm > 0 else case.sim.points_mm
+        res, _ = run_case(case, pts, method="known")
+        for force, true in zip(res.forces, case.true_forces_mN, strict=True):
+            mag = float(np.linalg.norm(true))
+            lo, hi = force.ci95_range_mN
+            est = force.magnitude_mN
+            rows.append((lo <= mag <= hi, abs(est - mag) / mag, force.identifiable is not False,
+                         (hi - lo) / 2 / est if est > 0 else np.inf))
+    cols = list(zip(*rows, strict=True)) if rows else [(), (), (), ()]
+    return {"covered": np.array(cols[0], bool), "relative_error": np.array(cols[1], float),
+            "identifiable": np.array(cols[2], bool), "half_width": np.array(cols[3], float)}

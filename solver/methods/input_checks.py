@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from rodforce.solver.methods.common import METHODS, build_model, point_noise_mm
+from rodforce.solver.methods.known import estimate_known
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
 from rodforce.solver.model.orientation import DECISIVE_CHI2, end_curvature_chi2
 from rodforce.solver.model.preprocess import Centerline, arclength, smooth
@@ -81,7 +82,8 @@ def orient(problem: Problem) -> Oriented:
 
     An explicit order with known positions is compared with the other orientation after
     the solve (:attr:`Oriented.check`), so that it costs one extra fit, not two; ``auto``
-    fits both and hands the chosen one's fit on (:attr:`Oriented.known`).
+    fits both, the other orientation without intervals (only its residual is compared),
+    and hands the given orientation's fit on when it is kept (:attr:`Oriented.known`).
     """
     asked = problem.order
     taken = "base_to_tip" if asked == "base_to_tip" else "tip_to_base"
@@ -97,8 +99,8 @@ def orient(problem: Problem) -> Oriented:
     if uses_positions and "known" in METHODS:
         other = _reversed(given)
         other_model = build_model(other)
-        fits[other_name] = METHODS["known"](other, other_model)
-        rms_other = fits[other_name].rms_residual_mm
+        # Only its residual is compared: no intervals (the chosen fit has them).
+        rms_other = estimate_known(other, other_model, intervals=False).rms_residual_mm
 
         def worse(rms_this: float) -> str | None:
             if rms_this > ORDER_RMS_RATIO * rms_other:
@@ -135,7 +137,7 @@ def orient(problem: Problem) -> Oriented:
         return Oriented(flipped, other_model or build_model(flipped), other_name, "data", [
             f"centerline.order: the points were read {other_name.replace('_', ' ')} (last "
             f"point the tip): {note}; set centerline.order to say which end is the tip"
-        ], known=fits.get(other_name))
+        ])
     if note:
         return Oriented(given, model, taken, "request", [
             f"centerline.order: the points are read {taken.replace('_', ' ')} as requested, "

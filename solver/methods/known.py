@@ -24,7 +24,9 @@ from rodforce.solver.problem import Problem, Result
 
 
 @register("known")
-def estimate_known(problem: Problem, model: RodModel) -> Result:
+def estimate_known(problem: Problem, model: RodModel, intervals: bool = True) -> Result:
+    """The forces at the given positions; ``intervals=False`` leaves their intervals out
+    (NaN), for a caller that only compares residuals."""
     t0 = time.perf_counter()
     pos = np.asarray(problem.contacts.known_positions_mm or (), dtype=float)
     if len(pos) == 0:
@@ -35,5 +37,6 @@ def estimate_known(problem: Problem, model: RodModel) -> Result:
     if np.any(np.diff(pos[order]) <= 0):
         raise InputError("contacts.known_positions_mm", "positions must be distinct")
     friction, sliding = friction_objects(problem)
-    fit = fit_support(model, pos[order], friction, sliding, problem.relinearize_iterations)
+    fit = fit_support(model, pos[order], friction, sliding, problem.relinearize_iterations,
+                      intervals=intervals)
     return result_from_fit(fit, model, "known", t0)

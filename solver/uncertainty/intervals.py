@@ -235,7 +235,8 @@ COVER_COS = {2: float(np.cos(np.deg2rad(2.5))), 3: float(np.cos(np.deg2rad(9.5))
 taken as 9.5° (tests/solver/test_intervals.py checks the covering)."""
 
 
-def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0):
+def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0, *,
+                    inside):
     """Range (lo, hi) of ``|F|`` over the profile set, ``F`` the leading ``d`` of the
     set's coordinates (``extra`` trailing ones, e.g. a position shift, are free).
 
@@ -245,26 +246,41 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0)
     ``min |F| = max_c min c·F`` (the distance to the origin, 0 if the set holds it) and
     ``max |F| = max_c max c·F`` over unit c. Over :data:`MAGNITUDE_DIRECTIONS` the
     second, divided by :data:`COVER_COS`, is an upper bound of the true maximum; the
-    first, refined from the best of those directions (:func:`_nearest`), a lower bound of
-    the true minimum: never narrower. A direction whose closed form fails on rounding
+    first (in 3D refined from the best of those directions, :func:`_nearest`) a lower
+    bound of the true minimum: never narrower. A direction whose closed form fails on rounding
     takes the ellipsoid's own extremes (wider).
+
+    Only directions that could matter are solved with the cuts: one whose uncut
+    ellipsoid maximum is below ``|inside|`` (``inside``, a point of the set: the
+    estimate) cannot hold the maximum, one along which ``inside`` lies below
+    the uncut minimum along ĉ cannot raise the minimum; for a set small beside |F| that
+    leaves a few directions around ĉ.
     """
     c_hat = np.asarray(c_hat, float)
     d = len(c_hat)
-    dirs = np.vstack([c_hat, MAGNITUDE_DIRECTIONS[d]])
-    c = np.hstack([dirs, np.zeros((len(dirs), extra))])
+    P = np.linalg.inv(S) if P is None else np.asarray(P, float)
+    inside = np.asarray(inside, float)
+    grid = np.hstack([MAGNITUDE_DIRECTIONS[d], np.zeros((len(MAGNITUDE_DIRECTIONS[d]), extra))])
+    one = np.r_[c_hat, np.zeros(extra)]
+    half = np.sqrt(max(r2, 0.0) * np.maximum(np.einsum("ca,ab,cb->c", grid, P, grid), 0.0))
+    upper = grid @ center + half  # ≥ the cut maximum along each direction
+    floor = one @ center - np.sqrt(max(r2, 0.0) * max(float(one @ P @ one), 0.0))
+    keep = (upper > np.linalg.norm(inside[:d])) | (grid @ inside > floor)
+    c = np.vstack([one, grid[keep]])
     lo, hi = interval(S, center, r2, c, G, h, A, b, P, each=True)
     bad = ~(np.isfinite(lo) & np.isfinite(hi))
     if bad.any():
-        P = np.linalg.inv(S) if P is None else P
-        half = np.sqrt(max(r2, 0.0) * np.maximum(np.einsum("ca,ab,cb->c", c, P, c), 0.0))
-        lo = np.where(bad, c @ center - half, lo)
-        hi = np.where(bad, c @ center + half, hi)
+        half_c = np.sqrt(max(r2, 0.0) * np.maximum(np.einsum("ca,ab,cb->c", c, P, c), 0.0))
+        lo = np.where(bad, c @ center - half_c, lo)
+        hi = np.where(bad, c @ center + half_c, hi)
+    top = max(float(np.max(hi[1:], initial=-np.inf)),
+              float(np.max(upper[~keep], initial=-np.inf)))
     lo_best = float(np.max(lo))
-    if lo_best > 0.0:  # the set excludes 0: refine the distance (see below)
+    # A grid direction beat ĉ: refine there (3D only; 2D's 5° steps lose little).
+    if lo_best > 0.0 and int(np.argmax(lo)) > 0 and d == 3:
         lo_best = _nearest(S, center, r2, c[int(np.argmax(lo)), :d], lo_best, G, h, A, b, P,
                            extra)
-    return max(lo_best, 0.0), max(float(np.max(hi[1:])) / COVER_COS[d], float(hi[0]), 0.0)
+    return max(lo_best, 0.0), max(top / COVER_COS[d], float(hi[0]), 0.0)
 
 
 def _around(u: np.ndarray, radius: float) -> np.ndarray:
@@ -283,7 +299,7 @@ def _around(u: np.ndarray, radius: float) -> np.ndarray:
     return np.array(out)
 
 
-def _nearest(S, center, r2, u, value, G, h, A, b, P, extra, rounds=8):
+def _nearest(S, center, r2, u, value, G, h, A, b, P, extra, rounds=4):
     """The set's distance from 0, from below, refining the best direction ``u``.
 
     ``f(c) = min over the set of c·F`` is concave and positively homogeneous, so on the
@@ -445,7 +461,7 @@ def magnitude_intervals(
         c = f_hat / nrm if nrm > 0 else np.eye(d)[0]
         S, center, r2, P = profile_set(Hinv, x_free, np.arange(k * d, (k + 1) * d), f_hat,
                                        sigma2)
-        out[k] = magnitude_range(S, center, r2, c, *rows_for[k], P=P)
+        out[k] = magnitude_range(S, center, r2, c, *rows_for[k], P=P, inside=f_hat)
     return out
 
 

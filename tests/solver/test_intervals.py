@@ -60,7 +60,7 @@ def test_range_of_the_magnitude_holds_every_point_of_the_set(d) -> None:
         checked += 1
         norms = np.linalg.norm(x, axis=1)
         c_hat = x[0] / np.linalg.norm(x[0])
-        lo, hi = magnitude_range(S, center, r2, c_hat, G, h)
+        lo, hi = magnitude_range(S, center, r2, c_hat, G, h, inside=x[0])
         assert lo <= norms.min() + 1e-9 and hi >= norms.max() - 1e-9
         span = norms.max() - norms.min()
         assert lo >= norms.min() - 0.05 * span - 1e-3
