@@ -28,7 +28,8 @@ def _schemas() -> dict[str, pa.Schema]:
                                 "s_mm", "s_ci95_lo_mm", "s_ci95_hi_mm", "position_x_mm",
                                 "position_y_mm", "position_z_mm", "force_x_mN", "force_y_mN",
                                 "force_z_mN", "magnitude_mN", "normal_mN", "tangential_mN",
-                                "ci95_mN", "ci95_lo_mN", "ci95_hi_mN")]),
+                                "ci95_mN", "ci95_lo_mN", "ci95_hi_mN")]
+                            + [("identifiable", pa.bool_())]),
         "frames": pa.schema(key + [
             ("t_s", f), ("ok", pa.bool_()), ("n_forces", pa.int32()),
             ("rms_residual_mm", f), ("max_residual_mm", f), ("noise_sigma_mm", f),
@@ -95,7 +96,7 @@ def recording_rows(frames: list[dict], bad_lines: dict[int, str] | None = None,
                 "force_x_mN": fx, "force_y_mN": fy, "force_z_mN": fz,
                 "magnitude_mN": f["magnitude_mN"], "normal_mN": f["normal_mN"],
                 "tangential_mN": f["tangential_mN"], "ci95_mN": f["ci95_mN"],
-                "ci95_lo_mN": clo, "ci95_hi_mN": chi})
+                "ci95_lo_mN": clo, "ci95_hi_mN": chi, "identifiable": f.get("identifiable")})
     return rows
 
 

@@ -141,8 +141,10 @@ def test_chunk_plan():
 def _reply_frames() -> list[dict]:
     force = {"s_mm": 10.0, "position_mm": [1.0, 2.0], "force_mN": [3.0, 4.0],
              "magnitude_mN": 5.0, "normal_mN": 5.0, "tangential_mN": 0.0, "ci95_mN": 1.0,
-             "ci95_range_mN": [4.0, 6.0], "s_ci95_range_mm": [9.0, 11.0], "track_id": 1}
+             "ci95_range_mN": [4.0, 6.0], "s_ci95_range_mm": [9.0, 11.0], "track_id": 1,
+             "identifiable": True}
     ok = {"forces": [force, {**force, "track_id": None, "s_ci95_range_mm": None,
+                             "identifiable": False,
                              "position_mm": [1.0, 2.0, 3.0], "force_mN": [3.0, 4.0, 0.0]}],
           "fit": {"rms_residual_mm": 0.1, "max_residual_mm": 0.3, "noise_sigma_mm": 0.1,
                   "point_noise_mm": 0.1, "point_order": "tip_to_base"},
@@ -163,6 +165,7 @@ def test_rows_of_a_reply():
                                                                                       1)
     assert (f0["force_z_mN"], f0["ci95_lo_mN"], f0["s_ci95_hi_mm"]) == (None, 4.0, 11.0)
     assert (f1["force_z_mN"], f1["track_id"], f1["s_ci95_lo_mm"]) == (0.0, None, None)
+    assert (f0["identifiable"], f1["identifiable"]) == (True, False)
     assert [r["ok"] for r in rows["frames"]] == [True, False, False]
     assert rows["frames"][0]["warnings"] == ["w"] and rows["frames"][0]["n_forces"] == 2
     errs = rows["errors"]

@@ -331,7 +331,8 @@ function fillTable(forces, colorOf, nameOf) {
       element("td", {}, element("span", { class: "swatch", style: `background:${color}` }),
         nameOf(f, k)),
       element("td", { class: "magnitude" }, L.fmt(f.magnitude_mN)),
-      element("td", {}, L.fmtRange(L.magnitudeRange(f))),
+      element("td", {}, L.fmtRange(L.magnitudeRange(f))
+        + (f.identifiable === false ? " (size not determined by the data)" : "")),
       element("td", {}, L.fmt(f.s_mm)),
       element("td", {}, L.fmtRange(f.s_ci95_range_mm)),
       element("td", {}, nt),
