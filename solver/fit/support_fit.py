@@ -16,6 +16,7 @@ import numpy as np
 
 from rodforce.constraints.friction import FrictionCone, SlidingDirection, tangential_normal
 from rodforce.solver.fit.small_qp import solve_small_qp
+from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
 from rodforce.solver.model.rod import Linearization, RodModel
 from rodforce.solver.uncertainty.intervals import (
     correlation_factor,
@@ -422,9 +423,11 @@ def fit_support(
     if friction.mu is not None or sliding.sliding != "unknown":
         contradicted = friction_contradicted(Ar, yr, rss, sigma2, s_forces, friction, sliding)
     notes += contradicted
-    # Correlated residuals (smooth segmentation error, pixels) widen the intervals.
-    sigma2_ci = sigma2 * correlation_factor(Ar, resid_vec, H, qp.x, model.n, d,
-                                            float(np.median(np.diff(model.s))))
+    # Correlated residuals (smooth segmentation error, pixels) widen the intervals; no
+    # centerline is known better than the resolution floor (a noise-free frame's residual
+    # is the model's own error, which the fit absorbs along poorly seen directions).
+    sigma2_ci = max(sigma2, SIGMA_FLOOR_MM**2) * correlation_factor(
+        Ar, resid_vec, H, qp.x, model.n, d, float(np.median(np.diff(model.s))))
     rows = per_force_rows(tangents, qp.normal_dirs, friction, sliding, qp.pattern[0])
     # Callers whose positions are estimated skip these: their intervals are taken with
     # the positions profiled out (:meth:`SupportFit.with_estimated_positions`).

@@ -37,8 +37,9 @@ def test_magnitude_intervals_cover_at_least_90_percent(mu) -> None:
 
 @pytest.mark.slow
 def test_noise_free_intervals_hold_the_model_error() -> None:
-    """Without noise the only error is the model's: one load's intervals still cover it.
-    (Two loads along one line, noise-free, are covered 58 %: their split errs by ~1 %,
-    more than the model's error on one force; docs/method.md.)"""
-    out = interval_outcomes(dead_load_cases(2028, 8, two_forces=False), None, 0.0, 0)
+    """Without noise the only error is the model's: the intervals still cover it, for
+    two loads along one line too (their split errs by ~2 %: the resolution floor of the
+    noise, not the model's residual, sets their width)."""
+    out = interval_outcomes(dead_load_cases(2028, 8), None, 0.0, 0)
+    assert len(out["covered"]) == 12
     assert out["covered"].mean() >= 0.90
