@@ -81,13 +81,8 @@ def dead_load_case(
             continue
         if self_contact(sim.points_mm, sim.s_mm):
             continue
-        return Case(
-            family="dead_along", dim=2, rod=rod, loads=loads, sim=sim,
-            ei_table=[(0.0, ei), (rod.length_mm, ei)], rest_points_mm=None,
-            mu=mu, sliding_sign=1, bend_deg=bend, true_s_mm=sim.load_s_mm.copy(),
-            true_forces_mN=sim.forces_mN.copy(), true_normal_mN=sim.normal_mN.copy(),
-            true_tangential_mN=sim.tangential_mN.copy(),
-        )
+        return Case.from_simulation("dead_along", rod, loads, sim,
+                                    [(0.0, ei), (rod.length_mm, ei)], None, mu, 1, bend)
     raise RuntimeError(f"no dead-load case with a {BEND_RANGE_DEG} deg bend in {max_tries} draws")
 
 

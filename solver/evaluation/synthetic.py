@@ -52,8 +52,8 @@ class Case:
         EI(s), piecewise linear (a constant gives two rows).
     rest_points_mm : ndarray (n, dim) or None
         Unloaded rest shape (mm) of a pre-shaped rod, else None.
-    mu : float
-        Friction coefficient of the case; every ``|F_t| <= mu |F_n|``.
+    mu : float or None
+        Friction coefficient of the case; every ``|F_t| <= mu |F_n|`` (None: none sent).
     sliding_sign : int
         Common sign of all tangential parts (+1: friction along +t, i.e. inserting).
     bend_deg : float
@@ -72,13 +72,28 @@ class Case:
     sim: Simulation
     ei_table: list[tuple[float, float]]
     rest_points_mm: np.ndarray | None
-    mu: float
+    mu: float | None
     sliding_sign: int
     bend_deg: float
     true_s_mm: np.ndarray
     true_forces_mN: np.ndarray
     true_normal_mN: np.ndarray
     true_tangential_mN: np.ndarray
+
+    @classmethod
+    def from_simulation(cls, family: str, rod: Rod, loads: list[PointLoad], sim: Simulation,
+                        ei_table, rest_points_mm: np.ndarray | None, mu: float | None,
+                        sliding_sign: int, bend_deg: float) -> Case:
+        """A case whose truth is what the simulator realized: the loads' arclengths,
+        force vectors, normal and tangential parts."""
+        return cls(
+            family=family, dim=rod.dim, rod=rod, loads=loads, sim=sim,
+            ei_table=[(float(a), float(b)) for a, b in ei_table],
+            rest_points_mm=rest_points_mm, mu=mu, sliding_sign=sliding_sign,
+            bend_deg=bend_deg, true_s_mm=sim.load_s_mm.copy(),
+            true_forces_mN=sim.forces_mN.copy(), true_normal_mN=sim.normal_mN.copy(),
+            true_tangential_mN=sim.tangential_mN.copy(),
+        )
 
     @property
     def points_mm(self) -> np.ndarray:
@@ -299,13 +314,8 @@ def make_case(
         if family == "3d" and k >= 2 and out_of_plane_mm(sim.points_mm) < min_out_of_plane_mm:
             continue  # e.g. a tiny second force: the shape is planar in all but name
         rest_pts = simulate(rod, [], n_nodes).points_mm if rest is not None else None
-        return Case(
-            family=family, dim=dim, rod=rod, loads=loads, sim=sim,
-            ei_table=[(float(a), float(b)) for a, b in ei_table], rest_points_mm=rest_pts,
-            mu=mu, sliding_sign=sliding, bend_deg=bend, true_s_mm=sim.load_s_mm.copy(),
-            true_forces_mN=sim.forces_mN.copy(), true_normal_mN=sim.normal_mN.copy(),
-            true_tangential_mN=sim.tangential_mN.copy(),
-        )
+        return Case.from_simulation(family, rod, loads, sim, ei_table, rest_pts, mu, sliding,
+                                    bend)
     raise RuntimeError(f"no valid {family!r} case in {max_tries} draws; widen the ranges")
 
 

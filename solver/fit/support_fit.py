@@ -106,15 +106,14 @@ class SupportFit:
             g[at] += info * offset
         where = search if search is not None else (0.0, float(model.s[-1]))
         ranges, s_ranges = profiled_intervals(self.s_mm, H, g, x, sigma2, rows, where)
+        free = None
         if self.rules_contradicted:
-            x_free = free_estimate(H, g)[1][:len(x)]
-            free, s_free = profiled_intervals(self.s_mm, H, g, x_free, sigma2,
-                                              unbounded_rows(len(self.s_mm), model.dim),
+            free, s_free = profiled_intervals(self.s_mm, H, g, free_estimate(H, g)[1][:len(x)],
+                                              sigma2, unbounded_rows(len(self.s_mm), model.dim),
                                               where)
-            ranges, s_ranges = hull(ranges, free), hull(s_ranges, s_free)
-        mags = np.linalg.norm(self.forces_mN, axis=1)
-        ranges = with_model_error(ranges, mags, model_error_mN(mags))
-        return replace(self, ci95_range_mN=ranges, s_ci95_range_mm=s_ranges)
+            s_ranges = hull(s_ranges, s_free)
+        return replace(self, ci95_range_mN=_widened(ranges, self.forces_mN, free),
+                       s_ci95_range_mm=s_ranges)
 
     def ci95_magnitude(self) -> np.ndarray:
         """Half-width (K,) mN: the larger distance from the estimate to an interval end."""
@@ -323,6 +322,16 @@ def _flush_tiny(a: np.ndarray) -> np.ndarray:
     return np.where(np.abs(a) < TINY, 0.0, a)
 
 
+def _widened(ranges: np.ndarray, forces_mN: np.ndarray, free: np.ndarray | None) -> np.ndarray:
+    """Magnitude intervals (K, 2) mN as replies give them: the hull with ``free`` (the
+    intervals without the friction and sliding rules, when the data contradict them),
+    then the model's own error; ``forces_mN`` (K, d) the estimates."""
+    if free is not None:
+        ranges = hull(ranges, free)
+    mags = np.linalg.norm(forces_mN, axis=1)
+    return with_model_error(ranges, mags, model_error_mN(mags))
+
+
 def unbounded_rows(K: int, d: int) -> list[tuple[np.ndarray, np.ndarray, None, None]]:
     """No constraint on any of the K forces' (d,) blocks (the rows of
     :func:`per_force_rows` with every rule dropped)."""
@@ -434,13 +443,9 @@ def fit_support(
     forces = qp.x.reshape(K, d)
     ci_range = np.full((K, 2), np.nan)
     if intervals:
-        ci_range = magnitude_intervals(H, g, qp.x, sigma2_ci, rows)
-        if contradicted:
-            x_free = free_estimate(H, g)[1]
-            ci_range = hull(ci_range, magnitude_intervals(H, g, x_free, sigma2_ci,
-                                                          unbounded_rows(K, d)))
-        mags = np.linalg.norm(forces, axis=1)
-        ci_range = with_model_error(ci_range, mags, model_error_mN(mags))
+        free = (magnitude_intervals(H, g, free_estimate(H, g)[1], sigma2_ci,
+                                    unbounded_rows(K, d)) if contradicted else None)
+        ci_range = _widened(magnitude_intervals(H, g, qp.x, sigma2_ci, rows), forces, free)
     residuals = np.linalg.norm(model.y.reshape(model.n, d) - fitted, axis=1)
     return SupportFit(
         s_mm=s_forces,

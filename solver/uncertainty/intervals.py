@@ -262,15 +262,17 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
     inside = np.asarray(inside, float)
     grid = np.hstack([MAGNITUDE_DIRECTIONS[d], np.zeros((len(MAGNITUDE_DIRECTIONS[d]), extra))])
     one = np.r_[c_hat, np.zeros(extra)]
-    half = np.sqrt(max(r2, 0.0) * np.maximum(np.einsum("ca,ab,cb->c", grid, P, grid), 0.0))
-    upper = grid @ center + half  # ≥ the cut maximum along each direction
-    floor = one @ center - np.sqrt(max(r2, 0.0) * max(float(one @ P @ one), 0.0))
+    # The uncut ellipsoid's half-extent along ĉ and along each grid direction.
+    half = np.sqrt(max(r2, 0.0) * np.maximum(
+        np.einsum("ca,ab,cb->c", np.vstack([one, grid]), P, np.vstack([one, grid])), 0.0))
+    upper = grid @ center + half[1:]  # ≥ the cut maximum along each direction
+    floor = one @ center - half[0]
     keep = (upper > np.linalg.norm(inside[:d])) | (grid @ inside > floor)
     c = np.vstack([one, grid[keep]])
     lo, hi = interval(S, center, r2, c, G, h, A, b, P, each=True)
     bad = ~(np.isfinite(lo) & np.isfinite(hi))
     if bad.any():
-        half_c = np.sqrt(max(r2, 0.0) * np.maximum(np.einsum("ca,ab,cb->c", c, P, c), 0.0))
+        half_c = np.r_[half[0], half[1:][keep]]
         lo = np.where(bad, c @ center - half_c, lo)
         hi = np.where(bad, c @ center + half_c, hi)
     top = max(float(np.max(hi[1:], initial=-np.inf)),
@@ -284,11 +286,7 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
 
 
 def _around(u: np.ndarray, radius: float) -> np.ndarray:
-    """Unit directions at angles radius/2 and radius from ``u`` (2D: both sides; 3D:
-    eight around it)."""
-    if len(u) == 2:
-        a = np.arctan2(u[1], u[0]) + radius * np.array([-1.0, -0.5, 0.5, 1.0])
-        return np.stack([np.cos(a), np.sin(a)], 1)
+    """Sixteen unit directions (3D) at angles radius/2 and radius around ``u``."""
     v = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
     v /= np.linalg.norm(v)
     w = np.cross(u, v)
@@ -300,14 +298,14 @@ def _around(u: np.ndarray, radius: float) -> np.ndarray:
 
 
 def _nearest(S, center, r2, u, value, G, h, A, b, P, extra, rounds=4):
-    """The set's distance from 0, from below, refining the best direction ``u``.
+    """The set's distance from 0, from below, refining the best direction ``u`` (3D).
 
     ``f(c) = min over the set of c·F`` is concave and positively homogeneous, so on the
     unit sphere where it is positive every local maximum is the global one (the
     distance): a pattern search with a shrinking radius climbs to it; every value it
     takes is a lower bound (weak duality), so it never overstates the lower end.
     """
-    radius = np.deg2rad(5.0 if len(u) == 2 else 19.0)
+    radius = np.deg2rad(19.0)  # twice the grid's covering angle
     for _ in range(rounds):
         cand = _around(u, radius)
         lo, _ = interval(S, center, r2, np.hstack([cand, np.zeros((len(cand), extra))]),
