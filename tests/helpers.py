@@ -1,7 +1,8 @@
 """Helpers shared by the tests (fixtures are in the ``conftest.py`` files).
 
 Paths of the repository, a ready app for the service tests, the Docker image's
-instructions read from ``docker/Dockerfile``, a free port, loading a benchmark script,
+instructions read from ``docker/Dockerfile``, a free port and a real server process on
+it, loading a benchmark script,
 and the pooled accuracy of a method on simulated frames.
 """
 
@@ -11,10 +12,13 @@ import contextlib
 import importlib.util
 import shlex
 import socket
+import subprocess
 import sys
 import time
-from collections.abc import Iterator
+import urllib.request
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -60,6 +64,44 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _ready(port: int) -> bool:
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/readyz", timeout=1) as r:
+            return r.status == 200
+    except OSError:  # not listening yet, or 503 while warming up
+        return False
+
+
+@contextlib.contextmanager
+def live_server(argv_at: Callable[[int], list[str]], env: dict, cwd: Path, logs: Path,
+                attempts: int = 3, timeout_s: float = 90.0) -> Iterator[SimpleNamespace]:
+    """A real server process, ``argv_at(port)`` on a free port of 127.0.0.1, once its
+    ``/readyz`` answers 200; stdout and stderr to ``logs/stdout``, ``logs/stderr``.
+
+    Another process may take the free port before the server binds it: a server that
+    exits while starting is started again on a new port, up to ``attempts`` times.
+    Yields ``SimpleNamespace(proc, port, base, argv)``; the process is killed on exit.
+    """
+    for _attempt in range(attempts):
+        port = free_port()
+        argv = argv_at(port)
+        with open(logs / "stdout", "wb") as out, open(logs / "stderr", "wb") as err:
+            proc = subprocess.Popen(argv, cwd=cwd, env=env, stdout=out, stderr=err)
+        t0 = time.monotonic()
+        while proc.poll() is None and time.monotonic() - t0 < timeout_s and not _ready(port):
+            time.sleep(0.1)
+        if proc.poll() is None:
+            break
+    assert proc.poll() is None, (logs / "stderr").read_text()[-3000:]
+    try:
+        yield SimpleNamespace(proc=proc, port=port, base=f"http://127.0.0.1:{port}",
+                              argv=argv)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
 
 
 # -- the Docker image ---------------------------------------------------------------------

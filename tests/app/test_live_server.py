@@ -22,7 +22,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from tests.helpers import EXAMPLES, free_port, image_env, runtime_stage
+from tests.helpers import EXAMPLES, free_port, image_env, live_server, runtime_stage
 
 pytestmark = pytest.mark.slow  # long: live servers, fuzzing, SCIP
 
@@ -62,10 +62,12 @@ def _post(port: int, path: str, body: bytes, key: str | None = KEY):
         return e.code, json.loads(e.read())
 
 
-def _start(argv, cwd, env, logs):
-    out, err = open(logs / "stdout", "wb"), open(logs / "stderr", "wb")  # noqa: SIM115
-    proc = subprocess.Popen(argv, cwd=cwd, env=env, stdout=out, stderr=err)
-    return proc, out, err
+def _entry_argv(port: int) -> list[str]:
+    """The image's entry command on ``port``, through the venv's console script."""
+    argv = entry_argv()
+    argv[argv.index("--port") + 1] = str(port)
+    argv[0] = str(Path(sys.executable).parent / argv[0])
+    return argv
 
 
 @pytest.fixture(scope="module")
@@ -76,35 +78,10 @@ def server(tmp_path_factory):
                                                                        "frame_known.json"),
            "RODFORCE_API_KEY": KEY, "RODFORCE_WORKERS": "2", "PYTHONDONTWRITEBYTECODE": "1",
            "MPLCONFIGDIR": str(logs / "mpl")}
-    for _attempt in range(3):  # another process may grab the free port before we bind it
-        port = free_port()
-        argv = entry_argv()
-        argv[argv.index("--port") + 1] = str(port)
-        argv[0] = str(Path(sys.executable).parent / argv[0])  # the venv's console script
-        proc, out, err = _start(argv, cwd, env, logs)
-        t0 = time.monotonic()
-        while proc.poll() is None and time.monotonic() - t0 < 90:
-            try:
-                if _get(port, "/readyz", timeout=1)[0] == 200:
-                    break
-            except OSError:
-                pass
-            time.sleep(0.1)
-        if proc.poll() is None:
-            break
-        out.close()
-        err.close()
-    log_tail = (logs / "stderr").read_text()[-3000:]
-    assert proc.poll() is None, log_tail
-    assert _get(port, "/readyz", timeout=5)[0] == 200, log_tail
-    try:
-        yield SimpleNamespace(port=port, proc=proc, logs=logs, cwd=cwd, argv=argv)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-        out.close()
-        err.close()
+    with live_server(_entry_argv, env, cwd, logs) as srv:
+        assert _get(srv.port, "/readyz", timeout=5)[0] == 200, \
+            (logs / "stderr").read_text()[-3000:]
+        yield SimpleNamespace(port=srv.port, proc=srv.proc, logs=logs, cwd=cwd, argv=srv.argv)
 
 
 def test_image_runs_the_documented_entry_command():

@@ -15,9 +15,7 @@ import copy
 import json
 import os
 import shutil
-import subprocess
 import sys
-import time
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
@@ -26,7 +24,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from tests.helpers import REPO, free_port
+from tests.helpers import REPO, live_server
 
 pytestmark = pytest.mark.slow  # a live server and a browser
 
@@ -72,34 +70,13 @@ def server(tmp_path_factory) -> Iterator[SimpleNamespace]:
     env = {**os.environ, "RODFORCE_WORKERS": "2", "RODFORCE_LOG_LEVEL": "warning",
            "PYTHONDONTWRITEBYTECODE": "1", "MPLCONFIGDIR": str(logs / "mpl")}
     env.pop("RODFORCE_API_KEY", None)
-    rodforce = str(Path(sys.executable).parent / "rodforce")
-    proc = None
-    for _attempt in range(3):  # another process may take the free port before we bind it
-        port = free_port()
-        out, err = open(logs / "stdout", "wb"), open(logs / "stderr", "wb")  # noqa: SIM115
-        proc = subprocess.Popen([rodforce, "serve", "--host", "127.0.0.1", "--port", str(port)],
-                                cwd=logs, env=env, stdout=out, stderr=err)
-        base = f"http://127.0.0.1:{port}"
-        t0 = time.monotonic()
-        while proc.poll() is None and time.monotonic() - t0 < 90:
-            try:
-                if _get(base + "/readyz", 1)[0] == 200:
-                    break
-            except OSError:
-                pass
-            time.sleep(0.1)
-        if proc.poll() is None:
-            break
-        out.close()
-        err.close()
-    assert proc is not None and proc.poll() is None, (logs / "stderr").read_text()[-3000:]
-    try:
-        yield SimpleNamespace(base=base, port=port, logs=logs)
-    finally:
-        proc.kill()
-        proc.wait(10)
-        out.close()
-        err.close()
+    with live_server(_serve_argv, env, logs, logs) as srv:
+        yield SimpleNamespace(base=srv.base, port=srv.port, logs=logs)
+
+
+def _serve_argv(port: int) -> list[str]:
+    return [str(Path(sys.executable).parent / "rodforce"), "serve", "--host", "127.0.0.1",
+            "--port", str(port)]
 
 
 # -- the browser ----------------------------------------------------------------------------
@@ -432,28 +409,10 @@ KEY = "browser-test-key"
 def keyed_server(tmp_path_factory) -> Iterator[SimpleNamespace]:
     """A second server, with ``RODFORCE_API_KEY`` set."""
     logs = tmp_path_factory.mktemp("browser-keyed")
-    port = free_port()
     env = {**os.environ, "RODFORCE_WORKERS": "1", "RODFORCE_LOG_LEVEL": "warning",
            "RODFORCE_API_KEY": KEY, "MPLCONFIGDIR": str(logs / "mpl")}
-    rodforce = str(Path(sys.executable).parent / "rodforce")
-    with open(logs / "stderr", "wb") as err:
-        proc = subprocess.Popen([rodforce, "serve", "--host", "127.0.0.1", "--port", str(port)],
-                                cwd=logs, env=env, stdout=subprocess.DEVNULL, stderr=err)
-        base = f"http://127.0.0.1:{port}"
-        try:
-            t0 = time.monotonic()
-            while proc.poll() is None and time.monotonic() - t0 < 90:
-                try:
-                    if _get(base + "/readyz", 1)[0] == 200:
-                        break
-                except OSError:
-                    pass
-                time.sleep(0.1)
-            assert proc.poll() is None, (logs / "stderr").read_text()[-3000:]
-            yield SimpleNamespace(base=base)
-        finally:
-            proc.kill()
-            proc.wait(10)
+    with live_server(_serve_argv, env, logs, logs) as srv:
+        yield SimpleNamespace(base=srv.base)
 
 
 def test_viewer_asks_for_the_key_and_uses_it(browser, keyed_server):
