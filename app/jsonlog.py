@@ -1,19 +1,40 @@
 """JSON-lines logging to stderr (one object per line, for the hospital's log collector).
 
 Request lines carry the request id, method, path, status, timings and the frame
-size (node count), never coordinates or any other content of a request body.
+size (node count), never coordinates or any other content of a request body. The
+credentials in headers are masked even where a library logs headers at debug level.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import re
 import sys
 import time
 
 LOGGER_NAME = "rodforce"
 _RESERVED = set(vars(logging.LogRecord("", 0, "", 0, "", (), None))) | {
     "message", "asctime", "color_message"}  # uvicorn's ANSI-coloured duplicate
+# At debug level the ``websockets`` library, which uvicorn hands its ``uvicorn.error``
+# logger, logs every handshake header as ``"< %s: %s"`` (``"> %s: %s"`` for the reply):
+# the API key among them, as ``X-API-Key`` or as a browser's subprotocol ``key.<key>``.
+_HEADER_LINES = ("< %s: %s", "> %s: %s")
+_SECRET_HEADERS = frozenset({"x-api-key", "authorization", "proxy-authorization", "cookie"})
+_KEY_PROTOCOL = re.compile(r"(?<![^\s,])key\.[^\s,]*")
+MASK = "[redacted]"
+
+
+def _message(record: logging.LogRecord) -> str:
+    """The record's message, with the value of a credential header masked."""
+    args = record.args
+    if record.msg in _HEADER_LINES and isinstance(args, tuple) and len(args) == 2:
+        name, value = str(args[0]).lower(), str(args[1])
+        if name in _SECRET_HEADERS:
+            return record.msg % (args[0], MASK)
+        if name == "sec-websocket-protocol":
+            return record.msg % (args[0], _KEY_PROTOCOL.sub("key." + MASK, value))
+    return record.getMessage()
 
 
 class JsonFormatter(logging.Formatter):
@@ -25,7 +46,7 @@ class JsonFormatter(logging.Formatter):
             + f".{int(record.msecs):03d}Z",
             "level": record.levelname.lower(),
             "logger": record.name,
-            "msg": record.getMessage(),
+            "msg": _message(record),
         }
         for k, v in vars(record).items():
             if k not in _RESERVED and not k.startswith("_"):

@@ -6,7 +6,10 @@ Order inside one request, and why:
    in the reply;
 2. the API key, when configured, for everything but the open paths (health,
    readiness, metrics, docs) - checked before the body is read, and for a WebSocket
-   (``/v1/stream``) before the handshake is accepted;
+   (``/v1/stream``) before the handshake is accepted. A WebSocket handshake's ``Origin``
+   is checked first (the CORS allow-list does not apply to WebSockets: a browser opens
+   one from any page without asking), and its key may come as the subprotocol
+   ``key.<API key>``, since a browser cannot set ``X-API-Key`` on a WebSocket;
 3. the body limit: ``Content-Length`` above it is refused unread, and a body without
    one (chunked) is counted while it streams in and refused as soon as it passes the
    limit. The accepted body is then replayed to the app;
@@ -23,6 +26,7 @@ import json
 import re
 import time
 import uuid
+from urllib.parse import urlsplit
 
 from rodforce.app.errors import ApiError
 from rodforce.app.service import Service
@@ -35,6 +39,15 @@ _REQUEST_ID_RE = re.compile(r"^[A-Za-z0-9._:-]{1,64}$")
 # Routes that need a solver slot (the name used in their 503 message).
 SOLVE_PATHS = {"/v1/estimate": "estimate", "/v1/estimate/batch": "estimate/batch",
                "/v1/simulate": "simulate"}
+# The WebSocket subprotocol of /v1/stream, and the prefix of the one that carries the
+# key: ``Sec-WebSocket-Protocol: rodforce, key.<API key>`` (the server selects
+# ``rodforce``, never echoes the key).
+SUBPROTOCOL = "rodforce"
+KEY_PROTOCOL_PREFIX = "key."
+# A page's Origin is http(s); the WebSocket it opens to its own server is ws(s).
+_WS_SCHEME = {"http": "ws", "https": "wss"}
+_DEFAULT_PORT = {"ws": 80, "wss": 443}
+MAX_ORIGIN_SHOWN = 100  # characters of a refused Origin quoted in the 403
 
 
 class ServiceMiddleware:
@@ -106,30 +119,64 @@ class ServiceMiddleware:
         await self.app(scope, receive, send)
 
     def _unauthorized(self, scope, headers) -> ApiError | None:
-        """The 401 for a missing or wrong API key (None: the key is fine or not needed)."""
+        """The 401 for a missing or wrong API key (None: the key is fine or not needed).
+
+        ``X-API-Key``; for a WebSocket without that header, the key of its offered
+        subprotocols (``key.<API key>``), named ``Sec-WebSocket-Protocol`` in the reply.
+        """
         path = scope.get("path", "")
         if self.key is None or path in OPEN_PATHS or path.startswith(OPEN_PREFIXES):
             return None
-        given = headers.get("x-api-key")
+        given, where = headers.get("x-api-key"), "X-API-Key"
+        if given is None and scope["type"] == "websocket":
+            offered = offered_key(scope.get("subprotocols") or ())
+            if offered is not None:
+                given, where = offered.encode("utf-8"), "Sec-WebSocket-Protocol"
         if given is not None and hmac.compare_digest(given, self.key):
             return None
         self.svc.metrics.rejections.labels("unauthorized").inc()
         what = "missing" if given is None else "wrong"
         return ApiError(
-            401, "unauthorized", f"X-API-Key: {what} API key",
-            [{"field": "X-API-Key", "message": f"{what} API key", "type": "auth"}],
+            401, "unauthorized", f"{where}: {what} API key",
+            [{"field": where, "message": f"{what} API key", "type": "auth"}],
             headers={"WWW-Authenticate": 'ApiKey header="X-API-Key"'},
         )
 
+    def _foreign_origin(self, scope, headers) -> ApiError | None:
+        """The 403 for a WebSocket handshake from a page of another origin (None: allowed).
+
+        Browsers send ``Origin`` on every WebSocket handshake and apply no CORS check to
+        it, so without this any page a user opens could stream to the service. Allowed:
+        no ``Origin`` (not a browser), the server's own origin, and the origins of
+        ``RODFORCE_CORS_ORIGINS``.
+        """
+        raw = headers.get("origin")
+        if raw is None:
+            return None
+        origin = raw.decode("latin-1")
+        host = headers.get("host")
+        if origin_allowed(origin, None if host is None else host.decode("latin-1"),
+                          scope.get("scheme", "ws"), self.svc.settings.cors_origins):
+            return None
+        self.svc.metrics.rejections.labels("forbidden_origin").inc()
+        shown = origin[:MAX_ORIGIN_SHOWN]
+        return ApiError(
+            403, "forbidden_origin",
+            f"Origin: {shown} may not open a stream here (not this server's origin nor "
+            "one of RODFORCE_CORS_ORIGINS)",
+            [{"field": "Origin", "message": "not an allowed origin", "type": "origin"}],
+        )
+
     async def _websocket(self, scope, receive, send):
-        """A WebSocket handshake (``/v1/stream``): request id and API key, checked before
-        the app can accept the connection. A refused handshake gets the same 401 reply as
-        HTTP where the server supports the ASGI denial response (uvicorn, the test
-        client), else a plain close, which the server turns into HTTP 403."""
+        """A WebSocket handshake (``/v1/stream``): request id, ``Origin`` and API key,
+        checked before the app can accept the connection. A refused handshake gets its
+        HTTP reply (403 for the origin, the same 401 as HTTP for the key) where the server
+        supports the ASGI denial response (uvicorn, the test client), else a plain close,
+        which the server turns into HTTP 403."""
         headers = _headers(scope)
         rid = _request_id(headers)
         scope["rodforce"] = {"request_id": rid}
-        err = self._unauthorized(scope, headers)
+        err = self._foreign_origin(scope, headers) or self._unauthorized(scope, headers)
         if err is None:
             await self.app(scope, receive, send)
             return
@@ -210,6 +257,58 @@ class ServiceMiddleware:
 
 def _headers(scope) -> dict[str, bytes]:
     return {k.decode("latin-1").lower(): v for k, v in scope.get("headers", [])}
+
+
+def offered_key(subprotocols) -> str | None:
+    """The API key of the first offered subprotocol ``key.<API key>``, if any."""
+    for p in subprotocols:
+        if p.startswith(KEY_PROTOCOL_PREFIX):
+            return p[len(KEY_PROTOCOL_PREFIX):]
+    return None
+
+
+def _host_port(netloc: str, scheme: str) -> tuple[str, int] | None:
+    """``(host, port)`` of ``host[:port]`` (the scheme's default port), None if malformed."""
+    try:
+        parts = urlsplit("//" + netloc)
+        port = parts.port
+    except ValueError:  # a port that is not a number, an unclosed IPv6 bracket
+        return None
+    if not parts.hostname:
+        return None
+    return parts.hostname, port or _DEFAULT_PORT[scheme]
+
+
+def origin_allowed(origin: str, host: str | None, scheme: str,
+                   allowed: tuple[str, ...]) -> bool:
+    """Whether a WebSocket handshake with this ``Origin`` may proceed.
+
+    Parameters
+    ----------
+    origin : the handshake's ``Origin`` header (``scheme://host[:port]``, or ``null``).
+    host : its ``Host`` header (None if absent).
+    scheme : the connection's scheme, ``ws`` or ``wss`` (``wss`` behind a TLS proxy
+        whose ``X-Forwarded-Proto`` uvicorn trusts).
+    allowed : ``RODFORCE_CORS_ORIGINS``; ``*`` allows every origin, as it does for CORS.
+
+    Returns
+    -------
+    bool
+        True for the server's own origin (same host and port, http with ws, https with
+        wss) and for the allowed ones (compared as CORS does, the exact origin, here
+        without regard to case or a trailing ``/``).
+    """
+    norm = origin.strip().rstrip("/").lower()
+    if "*" in allowed or norm in {a.strip().rstrip("/").lower() for a in allowed}:
+        return True
+    try:
+        parts = urlsplit(norm)
+    except ValueError:  # an unclosed IPv6 bracket
+        return False
+    if host is None or _WS_SCHEME.get(parts.scheme) != scheme:
+        return False
+    mine = _host_port(host, scheme)
+    return mine is not None and _host_port(parts.netloc, scheme) == mine
 
 
 def _request_id(headers: dict[str, bytes]) -> str:

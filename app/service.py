@@ -61,6 +61,7 @@ class Service:
         self.warmup_error: str | None = None
         self.warmup_ms: float | None = None
         self.example: dict | None = None
+        self.open_streams = 0  # /v1/stream connections holding a slot (app.stream)
         # Indirection so tests can substitute a slow or failing solver.
         self.estimate_fn: Callable[[Problem], object] = est.estimate
 

@@ -7,7 +7,8 @@ a deployment manifest is caught before the first frame arrives.
 =================================  ======================  ========================================
 variable                           default                 meaning
 =================================  ======================  ========================================
-RODFORCE_API_KEY                   (unset: no auth)        ``X-API-Key`` required on ``/v1/*``
+RODFORCE_API_KEY                   (unset: no auth)        ``X-API-Key`` required on ``/v1/*``;
+                                                           letters, digits and ``-._~`` only
 RODFORCE_CORS_ORIGINS              (unset: CORS off)       comma-separated allowed origins
 RODFORCE_MAX_BODY_MB               5                       request body limit (413 above it)
 RODFORCE_MAX_NODES                 4000                    centerline points per frame / sim nodes
@@ -25,12 +26,15 @@ RODFORCE_STREAM_IDLE_S             60                      ``/v1/stream`` closed
                                                            without a message
 RODFORCE_STREAM_MAX_MESSAGE_BYTES  the body limit          largest ``/v1/stream`` message (bytes)
 RODFORCE_STREAM_MAX_FRAMES         100000                  frames per ``/v1/stream`` connection
+RODFORCE_MAX_STREAMS               64                      ``/v1/stream`` connections open at once
+                                                           (the whole service; 1013 above it)
 =================================  ======================  ========================================
 """
 
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +44,10 @@ PREFIX = "RODFORCE_"
 # installed wheel has it too.
 DEFAULT_EXAMPLE = Path(__file__).resolve().parent / "viewer" / "examples" / "frame_known.json"
 LOG_LEVELS = ("debug", "info", "warning", "error")
+# What an API key may contain: a browser sends it as the WebSocket subprotocol
+# ``key.<API key>`` (it cannot set ``X-API-Key`` on a WebSocket), and a subprotocol must be
+# an HTTP token; these characters are tokens everywhere, and safe in a header and a URL.
+API_KEY_RE = re.compile(r"[A-Za-z0-9._~-]+")
 
 
 def _cores() -> int:
@@ -69,6 +77,7 @@ class Settings:
     stream_idle_s: float = 60.0
     stream_max_message_bytes: int | None = None  # None: max_body_bytes
     stream_max_frames: int = 100_000
+    max_streams: int = 64
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:
@@ -92,10 +101,18 @@ class Settings:
             raise bad("stream_max_message_bytes", "must be >= 1")
         if self.stream_max_frames < 1:
             raise bad("stream_max_frames", "must be >= 1")
+        if self.max_streams < 1:
+            raise bad("max_streams", "must be >= 1")
         if self.log_level not in LOG_LEVELS:
             raise bad("log_level", f"must be one of {', '.join(LOG_LEVELS)}")
         if self.api_key is not None and not self.api_key:
             object.__setattr__(self, "api_key", None)
+        if self.api_key is not None and not API_KEY_RE.fullmatch(self.api_key):
+            # Where, not what: the message must not disclose any part of the key.
+            at = next(i for i, c in enumerate(self.api_key) if not API_KEY_RE.fullmatch(c))
+            raise bad("api_key", f"may contain only letters, digits and - . _ ~ (character "
+                      f"{at + 1} of {len(self.api_key)} is none of them): a browser sends "
+                      "the key as a WebSocket subprotocol, which allows no other characters")
 
     @property
     def max_body_bytes(self) -> int:
@@ -142,7 +159,7 @@ class Settings:
 
         for name in ("max_nodes", "max_grid_candidates", "max_batch_frames", "max_loads",
                      "workers", "queue_size", "retry_after_s", "stream_max_message_bytes",
-                     "stream_max_frames"):
+                     "stream_max_frames", "max_streams"):
             num(name, int)
         for name in ("max_body_mb", "max_time_limit_ms", "stream_idle_s"):
             num(name, float)

@@ -2,9 +2,14 @@
 
 The protocol (JSON text messages; binary messages are read as UTF-8 JSON too):
 
-1. The handshake needs ``X-API-Key`` when the server sets one (checked by
-   :mod:`rodforce.app.middleware` before the upgrade: a refused handshake is an HTTP 401).
-   A service that is not ready accepts and closes at once with 1013 (try again later).
+1. The handshake (checked by :mod:`rodforce.app.middleware` before the upgrade): an
+   ``Origin`` must be the server's own or one of ``RODFORCE_CORS_ORIGINS`` (HTTP 403
+   otherwise; a client that sends none is not a browser, and passes); the API key, when
+   the server sets one, comes as ``X-API-Key`` or, as a browser can send it, as the
+   subprotocol ``key.<API key>`` beside ``rodforce`` (HTTP 401 when missing or wrong).
+   ``rodforce``, when offered, is the subprotocol selected. A service that is not ready,
+   or that has ``RODFORCE_MAX_STREAMS`` streams open already, accepts and closes at once
+   with 1013 (try again later).
 2. The client's first message is ``{"settings": {...}}``: the shared part of a
    ``POST /v1/estimate/sequence`` request (:class:`~.sequence_schemas.SequenceSettings`,
    with ``tracking``). The server answers ``{"type": "ready", ...}``, or, for invalid
@@ -13,9 +18,11 @@ The protocol (JSON text messages; binary messages are read as UTF-8 JSON too):
 3. Then one message per frame, ``{"id"?, "t_s"?, "centerline": {...}}`` (``"type":
    "frame"`` may be given). Each solved frame gets one reply ``{"type": "frame", ...}``:
    the frame's entry of a sequence reply (``index``, the frame's number as received
-   from 0; ``id``; ``t_s``; forces with ``track_id``; or ``error`` for a bad frame,
-   after which the stream goes on) plus ``skipped``: the frames dropped since the last
-   reply. One frame is solved at a time, off the event loop; a frame that arrives while
+   from 0; ``id``; ``t_s``; forces with ``track_id``; or ``error`` for a bad frame, an
+   ``id`` over 128 characters included, after which the stream goes on) plus
+   ``skipped_count``, the frames dropped since the last reply, and ``skipped``, the
+   names of the last 100 of them. One frame is solved at a time, off the event loop; a
+   frame that arrives while
    another is being solved waits, and a newer one replaces it (the replaced one is
    *skipped*): a client that sends faster than the server solves gets the newest frames,
    never a growing backlog.
@@ -26,7 +33,8 @@ Close codes: 1000 after ``end``; 1001 idle (no message for ``RODFORCE_STREAM_IDL
 after a ``tracks`` message) or shutting down; 1003 a message that is not a JSON object;
 1008 invalid settings, an unknown message ``type`` or more than
 ``RODFORCE_STREAM_MAX_FRAMES`` frames (after ``tracks``); 1009 a message larger than
-``RODFORCE_STREAM_MAX_MESSAGE_BYTES``; 1011 an internal error; 1013 not ready. A close
+``RODFORCE_STREAM_MAX_MESSAGE_BYTES``; 1011 an internal error; 1013 not ready, or too many
+streams open. A close
 for a failure follows an ``error`` message with the full error body (as an HTTP error
 reply's); the close reason is its message, cut to the 123 bytes a close frame can carry.
 """
@@ -37,6 +45,7 @@ import asyncio
 import contextlib
 import json
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,6 +54,7 @@ from pydantic import ValidationError
 
 from rodforce.app import errors
 from rodforce.app.errors import ApiError
+from rodforce.app.middleware import SUBPROTOCOL
 from rodforce.app.sequence_schemas import SequenceSettings
 from rodforce.app.sequences import StreamRun, frame_base
 from rodforce.errors import InputError
@@ -56,6 +66,12 @@ NORMAL, GOING_AWAY, UNSUPPORTED, POLICY, TOO_BIG, INTERNAL, TRY_LATER = (
     1000, 1001, 1003, 1008, 1009, 1011, 1013)
 MAX_REASON_BYTES = 123  # a close frame's payload is 125 bytes, 2 of them the code
 FRAME_TYPES = (None, "frame")
+# A frame id is echoed in its reply, in ``skipped`` and in ``tracks``, and kept for the
+# stream's life: the cap bounds what a client can make the server hold and send back.
+MAX_ID_CHARS = 128
+# Names of skipped frames listed in one reply; beyond them only the count (the skipped
+# frames between two replies are consecutive, so the count and the index say which).
+MAX_SKIPPED_NAMES = 100
 
 
 def close_reason(text: str) -> str:
@@ -70,6 +86,44 @@ def frame_name(index: int, raw: Any) -> str | int:
     """How a frame is named in ``skipped``: its ``id``, else its index."""
     fid = frame_base(index, raw)["id"]
     return index if fid is None else fid
+
+
+@dataclass(frozen=True)
+class Refused:
+    """A frame answered without a solve (an ``id`` over the cap): its reply entry.
+
+    It waits in :class:`Latest` like any frame so that replies stay in ``index`` order;
+    not being a dict, it is named by its index if skipped (never by the long id).
+    """
+
+    entry: dict
+
+
+def refuse_long_id(index: int, msg: dict) -> Refused | None:
+    """The refusal of a frame whose ``id`` is longer than :data:`MAX_ID_CHARS` (an
+    integer id by its digits), else None."""
+    fid = msg.get("id")
+    if type(fid) not in (str, int) or len(str(fid)) <= MAX_ID_CHARS:
+        return None
+    err = errors.invalid([{
+        "field": "frame.id",
+        "message": f"at most {MAX_ID_CHARS} characters, got {len(str(fid))}",
+        "type": "string_too_long"}])
+    base = {**frame_base(index, msg), "id": None}  # not echoed: that is what the cap is for
+    return Refused({**base, "error": err.body(None)})
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """The frames skipped between two replies: how many, and the names of the last
+    :data:`MAX_SKIPPED_NAMES` (ids, or indices for frames without one)."""
+
+    count: int = 0
+    names: tuple[str | int, ...] = ()
+
+    def reply(self) -> dict:
+        """The reply's ``skipped`` and ``skipped_count``."""
+        return {"skipped": list(self.names), "skipped_count": self.count}
 
 
 @dataclass
@@ -94,15 +148,17 @@ def _protocol_error(code: int, field_: str, message: str, kind: str) -> Stop:
 class Latest:
     """The frame waiting to be solved: only the newest is kept.
 
-    ``put`` replaces a waiting frame (the replaced one is recorded as skipped); ``take``
+    ``put`` replaces a waiting frame (the replaced one is counted as skipped); ``take``
     waits for a frame and returns it with the frames skipped since the previous take.
     After ``close`` the waiting frame is still handed out if ``drain``, then ``take``
-    returns None.
+    returns None. However fast a client sends, what is held is bounded: one frame, a
+    count and :data:`MAX_SKIPPED_NAMES` names.
     """
 
     def __init__(self) -> None:
         self._item: tuple[int, Any] | None = None
-        self._skipped: list[tuple[int, str | int]] = []
+        self._names: deque[str | int] = deque(maxlen=MAX_SKIPPED_NAMES)
+        self._count = 0
         self._wake = asyncio.Event()
         self._closed = False
         self.busy = False  # a taken frame is being solved
@@ -116,16 +172,23 @@ class Latest:
 
     def _drop(self) -> None:
         index, raw = self._item
-        self._skipped.append((index, frame_name(index, raw)))
+        self._names.append(frame_name(index, raw))
+        self._count += 1
         self.skipped_total += 1
         self._item = None
+
+    def _skipped(self) -> Skipped:
+        out = Skipped(self._count, tuple(self._names))
+        self._names.clear()
+        self._count = 0
+        return out
 
     @property
     def waiting(self) -> bool:
         return self._item is not None
 
-    async def take(self) -> tuple[int, Any, list[tuple[int, str | int]]] | None:
-        """``(index, raw frame, skipped [(index, name)])``, or None once closed."""
+    async def take(self) -> tuple[int, Any, Skipped] | None:
+        """``(index, raw frame, skipped)``, or None once closed."""
         self.busy = False
         while self._item is None:
             if self._closed:
@@ -133,9 +196,8 @@ class Latest:
             self._wake.clear()
             await self._wake.wait()
         (index, raw), self._item = self._item, None
-        skipped, self._skipped = self._skipped, []
         self.busy = True
-        return index, raw, skipped
+        return index, raw, self._skipped()
 
     def close(self, drain: bool = True) -> None:
         if not drain and self._item is not None:
@@ -143,10 +205,9 @@ class Latest:
         self._closed = True
         self._wake.set()
 
-    def leftover(self) -> list[tuple[int, str | int]]:
+    def leftover(self) -> Skipped:
         """Frames skipped after the last frame handed out (reported with ``tracks``)."""
-        out, self._skipped = self._skipped, []
-        return out
+        return self._skipped()
 
 
 class _Gone(Exception):
@@ -175,6 +236,7 @@ class Stream:
         self.latest = Latest()
         self.counts = _Counts()
         self.gone = False
+        self.holds_slot = False  # counted in ``svc.open_streams``
 
     # ------------------------------------------------------------ messages
 
@@ -232,12 +294,42 @@ class Stream:
 
     # ------------------------------------------------------------ the connection
 
+    def _subprotocol(self) -> str | None:
+        """``rodforce`` if the client offers it (a browser that offered subprotocols fails
+        the handshake unless one is selected); never the ``key.…`` one, which would echo
+        the key."""
+        return SUBPROTOCOL if SUBPROTOCOL in (self.ws.scope.get("subprotocols") or ()) \
+            else None
+
+    def _take_slot(self) -> Stop | None:
+        """Count this stream in ``svc.open_streams``; the 1013 Stop if all
+        ``RODFORCE_MAX_STREAMS`` are taken. No await between the check and the count, so
+        two handshakes on the event loop cannot both take the last slot."""
+        cap = self.svc.settings.max_streams
+        if self.svc.open_streams >= cap:
+            self.svc.metrics.rejections.labels("too_many_streams").inc()
+            err = ApiError(503, "too_many_streams",
+                           f"streams: all {cap} streams this service allows are open "
+                           "(RODFORCE_MAX_STREAMS); try again later",
+                           headers={"Retry-After": str(self.svc.settings.retry_after_s)})
+            return Stop(TRY_LATER, err.message, error=err)
+        self.svc.open_streams += 1
+        self.holds_slot = True
+        return None
+
+    def _release_slot(self) -> None:
+        if self.holds_slot:
+            self.holds_slot = False
+            self.svc.open_streams -= 1
+
     async def serve(self) -> None:
         t0 = time.perf_counter()
-        await self.ws.accept()
+        await self.ws.accept(subprotocol=self._subprotocol())
         stop: Stop | None = None
         try:
-            stop = await self._open()
+            # Released in the finally below, whatever ends the stream (a cancelled task
+            # included): a leaked slot would lock clients out for the process's life.
+            stop = self._take_slot() or await self._open()
             if stop is None:
                 stop = await self._frames()
             await self._finish(stop)
@@ -251,6 +343,7 @@ class Stream:
             with contextlib.suppress(Exception):
                 await self._finish(stop)
         finally:
+            self._release_slot()
             c = self.counts
             self.svc.log.info("stream", extra={
                 "request_id": self.rid, "path": self.ws.scope.get("path"),
@@ -266,7 +359,7 @@ class Stream:
                 "frames_received": self.counts.received, "frames_solved": self.counts.solved,
                 "frames_failed": self.counts.failed,
                 "frames_skipped": self.latest.skipped_total,
-                "skipped": [name for _, name in self.latest.leftover()]})
+                **self.latest.leftover().reply()})
         if stop.error is not None:
             await self._send({"type": "error", "error": stop.error.body(self.rid)})
         if not self.gone:
@@ -383,7 +476,8 @@ class Stream:
                             finish=True, why="max_frames")
             if kind is not None:
                 msg = {k: v for k, v in msg.items() if k != "type"}
-            self.latest.put(self.counts.received, msg)
+            index = self.counts.received
+            self.latest.put(index, refuse_long_id(index, msg) or msg)
             self.counts.received += 1
 
     async def _solve_loop(self) -> Stop | None:
@@ -391,18 +485,22 @@ class Stream:
         are done (or the client left), a Stop for a failure that ends the stream."""
         while (item := await self.latest.take()) is not None:
             index, raw, skipped = item
-            try:
-                entry, _ = await self.svc.run("stream", self.run_.push, index, raw)
-            except ApiError as exc:
-                if exc.error != "overloaded":  # the service is shutting down
-                    return Stop(GOING_AWAY, exc.message, error=exc)
-                entry = {**frame_base(index, raw), "error": exc.body(self.rid)}
+            if isinstance(raw, Refused):  # answered without a solve (an id over the cap)
+                self.svc.metrics.frames.labels("sequence", "invalid").inc()
+                entry = raw.entry
+            else:
+                try:
+                    entry, _ = await self.svc.run("stream", self.run_.push, index, raw)
+                except ApiError as exc:
+                    if exc.error != "overloaded":  # the service is shutting down
+                        return Stop(GOING_AWAY, exc.message, error=exc)
+                    entry = {**frame_base(index, raw), "error": exc.body(self.rid)}
             if "error" in entry:
                 self.counts.failed += 1
                 entry["error"] = {**entry["error"], "request_id": self.rid}
             else:
                 self.counts.solved += 1
-            reply = {"type": "frame", **entry, "skipped": [name for _, name in skipped]}
+            reply = {"type": "frame", **entry, **skipped.reply()}
             if not await self._send(reply):
                 return None
         return None

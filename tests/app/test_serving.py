@@ -13,7 +13,7 @@ from rodforce.app import middleware
 from rodforce.errors import InputError
 from tests.helpers import fields_of, running_app
 
-KEY = "correct horse battery staple"
+KEY = "correct-horse-battery-staple"  # a key is a token: letters, digits, -._~
 
 
 @pytest.fixture(scope="module")

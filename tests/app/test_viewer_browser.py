@@ -5,17 +5,22 @@ Every page is loaded with every request that does not go to the server's own
 ``127.0.0.1`` address aborted and recorded, and with the console watched: a page passes
 only with no console error, no uncaught exception and no request off the host. The
 viewer is then driven like a user would: each built-in example, a sequence played, the
-live replay through ``/v1/stream``, a file picked and a file dropped, a bad file.
+live replay through ``/v1/stream`` (also on a server with an API key, which the page
+sends as the WebSocket subprotocol ``key.<key>``), a file picked and a file dropped, a
+bad file. A page of another origin (a second server here) cannot open the stream.
 Screenshots go to ``tests/artifacts/browser/`` (ignored by git).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import http.server
 import json
 import os
 import shutil
 import sys
+import threading
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
@@ -412,12 +417,13 @@ def keyed_server(tmp_path_factory) -> Iterator[SimpleNamespace]:
     env = {**os.environ, "RODFORCE_WORKERS": "1", "RODFORCE_LOG_LEVEL": "warning",
            "RODFORCE_API_KEY": KEY, "MPLCONFIGDIR": str(logs / "mpl")}
     with live_server(_serve_argv, env, logs, logs) as srv:
-        yield SimpleNamespace(base=srv.base)
+        yield SimpleNamespace(base=srv.base, port=srv.port)
 
 
 def test_viewer_asks_for_the_key_and_uses_it(browser, keyed_server):
     """The key field: the viewer finds out that the server wants a key, sends it on every
-    API call once entered, and says why the live mode cannot work with one."""
+    API call once entered, and the live replay with it (the browser offers the WebSocket
+    subprotocols ``rodforce`` and ``key.<key>``; the server selects ``rodforce``)."""
     base = keyed_server.base
     assert _get(base + "/viewer")[0] == 200  # the page and its assets are open
     context = browser.new_context(viewport={"width": 1280, "height": 900})
@@ -441,10 +447,82 @@ def test_viewer_asks_for_the_key_and_uses_it(browser, keyed_server):
         page.click("#example-buttons button[data-example=sequence]")
         page.locator("#shape-plot[data-example=sequence]").wait_for()
         assert page.locator("#error").is_hidden()
-        page.click("#live")
-        assert page.inner_text("#error-message").startswith("Live mode needs a server "
-                                                            "without an API key")
-        w.shot("viewer-api-key", full_page=False)
+        with page.expect_websocket() as opened:
+            page.click("#live")
+        assert opened.value.url.endswith("/v1/stream")
+        page.wait_for_function(
+            "document.getElementById('live-status').dataset.done === 'true'")
+        assert page.inner_text("#live-status").startswith("live replay done: 12 frames sent")
+        assert int(page.get_attribute("#live-status", "data-frames")) > 0
+        assert page.locator("#error").is_hidden()
+        assert int(page.get_attribute("#time-plot", "data-tracks")) >= 1
+        w.shot("viewer-api-key-live", full_page=False)
         w.check()
+    finally:
+        context.close()
+
+
+# -- a page of another origin ---------------------------------------------------------------
+OPEN_STREAM = """(async ([url, protocols]) => {
+    const ws = new WebSocket(url, protocols);
+    return await new Promise((resolve) => {
+        ws.onopen = () => { resolve({opened: true, protocol: ws.protocol}); ws.close(1000); };
+        ws.onclose = (e) => resolve({opened: false, code: e.code});
+    });
+})"""
+
+
+@contextlib.contextmanager
+def foreign_site() -> Iterator[str]:
+    """A second HTTP server on another port of 127.0.0.1 serving one empty HTML page:
+    another origin (the port differs), as a malicious page on the same machine would be."""
+    page = b"<!doctype html><html><head><title>elsewhere</title></head><body></body></html>"
+
+    class Page(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - the name http.server calls
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html; charset=utf-8")
+            self.send_header("Content-Length", str(len(page)))
+            self.end_headers()
+            self.wfile.write(page)
+
+        def log_message(self, *args):  # quiet
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    thread = threading.Thread(target=httpd.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{httpd.server_address[1]}"
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+
+
+def test_a_page_of_another_origin_cannot_open_the_stream(browser, server, keyed_server):
+    """The page's script opens ``ws://127.0.0.1:<port>/v1/stream``: the handshake is refused
+    with 403 (Chromium says so in the console; the page sees only a failed connection,
+    1006), on the server without a key and on the keyed one with the right key too. The
+    same script on the server's own page opens the stream."""
+    context = browser.new_context()
+    page = context.new_page()
+    page.set_default_timeout(TIMEOUT_MS)
+    console: list[str] = []
+    page.on("console", lambda msg: console.append(msg.text))
+    try:
+        with foreign_site() as site:
+            page.goto(site + "/", wait_until="load")
+            assert page.evaluate("location.origin") == site
+            for srv, protocols in ((server, ["rodforce"]),
+                                   (keyed_server, ["rodforce", f"key.{KEY}"])):
+                url = f"ws://127.0.0.1:{srv.port}/v1/stream"
+                got = page.evaluate(OPEN_STREAM, [url, protocols])
+                assert got == {"opened": False, "code": 1006}
+                assert any(url in c and "403" in c for c in console), console
+        # the control: the same script from the server's own origin
+        page.goto(keyed_server.base + "/viewer", wait_until="load")
+        got = page.evaluate(OPEN_STREAM, [f"ws://127.0.0.1:{keyed_server.port}/v1/stream",
+                                          ["rodforce", f"key.{KEY}"]])
+        assert got == {"opened": True, "protocol": "rodforce"}
     finally:
         context.close()

@@ -349,7 +349,11 @@ function fillWarnings(entry) {
     items.push(lines.message, ...lines.fields.filter((f) => f !== lines.message));
   }
   for (const w of entry?.warnings ?? []) items.push(w);
-  for (const s of entry?.skipped ?? []) items.push(`live stream: frame ${s} skipped`);
+  const skipped = entry?.skipped ?? [];
+  // The server names at most the last 100 skipped frames; skipped_count counts them all.
+  const unnamed = (entry?.skipped_count ?? skipped.length) - skipped.length;
+  if (unnamed > 0) items.push(`live stream: ${unnamed} earlier frames skipped`);
+  for (const s of skipped) items.push(`live stream: frame ${s} skipped`);
   list.replaceChildren(...(items.length ? items.map((w) => element("li", {}, w))
     : [element("li", { class: "muted" }, "none")]));
   list.dataset.count = String(items.length);
@@ -545,6 +549,14 @@ function streamUrl() {
   return url.href;
 }
 
+/** The WebSocket subprotocols to offer: `rodforce`, and the API key as `key.<key>` when
+ * one is entered, since a browser cannot send the X-API-Key header on a WebSocket (the
+ * server selects `rodforce` and never echoes the key). */
+function streamProtocols() {
+  const key = $("api-key").value;
+  return key ? ["rodforce", `key.${key}`] : ["rodforce"];
+}
+
 /** Send the sequence's frames one by one at their recorded rate through /v1/stream, as a
  * live imaging system would, and show each reply as it arrives (causal: each frame is
  * estimated from itself and the frames before it; frames that arrive while the solver
@@ -557,15 +569,22 @@ function startLive() {
     return;
   }
   clearError();
-  if (state.keyRequired) {
-    showError(new Error("Live mode needs a server without an API key: a browser cannot "
-      + "send the X-API-Key header on a WebSocket. The sequence shown was estimated "
-      + "through POST /v1/estimate/sequence, which takes the key."));
+  if (state.keyRequired && !$("api-key").value) {
+    showError(new Error("Live mode needs the API key of this server: enter it under "
+      + "Settings."));
+    return;
+  }
+  let ws;
+  try {
+    ws = new WebSocket(streamUrl(), streamProtocols());
+  } catch { // SyntaxError: a key with characters a subprotocol cannot carry
+    showError(new Error("Live mode cannot send this API key: a key has only letters, "
+      + "digits and - . _ ~"));
     return;
   }
   stopPlayback();
   const frames = view.request.frames;
-  const live = { ws: new WebSocket(streamUrl()), timers: [], received: 0, skipped: 0,
+  const live = { ws, timers: [], received: 0, skipped: 0, opened: false,
     done: false, entries: new Array(frames.length).fill(null) };
   state.live = live;
   view.reply = { frames: live.entries, tracks: [] };
@@ -579,7 +598,10 @@ function startLive() {
   drawTimePlot();
   showFrame(0);
 
-  live.ws.onopen = () => live.ws.send(JSON.stringify({ settings: L.streamSettings(view.request) }));
+  live.ws.onopen = () => {
+    live.opened = true;
+    live.ws.send(JSON.stringify({ settings: L.streamSettings(view.request) }));
+  };
   live.ws.onmessage = (event) => {
     let msg;
     try {
@@ -599,7 +621,7 @@ function startLive() {
     } else if (msg.type === "frame") {
       live.entries[msg.index] = msg;
       live.received += 1;
-      live.skipped += (msg.skipped ?? []).length;
+      live.skipped += msg.skipped_count ?? (msg.skipped ?? []).length;
       view.maxMagnitude = Math.max(view.maxMagnitude, L.maxMagnitude({ frames: [msg] }));
       liveStatus(`live: ${live.received} frame${live.received === 1 ? "" : "s"} answered`
         + (live.skipped ? `, ${live.skipped} skipped while the solver was busy` : ""));
@@ -615,7 +637,11 @@ function startLive() {
     }
   };
   live.ws.onclose = (event) => {
-    if (!live.done && event.code !== 1000 && state.live === live) {
+    if (!live.opened && state.live === live) {
+      // A refused handshake: the browser does not tell why (the status is hidden).
+      showError(new Error("the server refused the live stream's handshake (a wrong API "
+        + "key, or this page's origin is not allowed: RODFORCE_CORS_ORIGINS)"));
+    } else if (!live.done && event.code !== 1000 && state.live === live) {
       showError(new Error(`the live stream closed (code ${event.code}`
         + `${event.reason ? `: ${event.reason}` : ""})`));
     }
