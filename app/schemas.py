@@ -354,6 +354,9 @@ class SolverOut(BaseModel):
     time_ms: float
     iterations: int = 0
     certificate: dict | None = None
+    fallback: dict | None = Field(None, description="Set when a sequence frame's pooled "
+                                  "search ran out of time_limit_ms or failed and the frame "
+                                  "was solved alone: {method, reason, kind}")
     constraint_violation: dict[str, float] | None = None
 
 

@@ -2,9 +2,9 @@
 
 Shared by ``POST /v1/estimate/sequence``, ``/v1/stream`` and ``rodforce track``: a frame
 is validated and prepared like a single ``/v1/estimate`` request (its errors named
-``frames[i].…``), the solver's sequence method
-(:mod:`rodforce.solver.methods.sequence_runs`) solves them, and each result is rendered as a
-``/v1/estimate`` reply with ``index``, ``id`` and ``t_s``.
+``frames[i].…``), the solver's sequence runner
+(:class:`rodforce.solver.methods.sequence_runner.SequenceRunner`) solves them, and each
+outcome is rendered as a ``/v1/estimate`` reply with ``index``, ``id`` and ``t_s``.
 """
 
 from __future__ import annotations
@@ -15,8 +15,11 @@ from rodforce.app import errors
 from rodforce.app.errors import ApiError
 from rodforce.app.render import estimate_response
 from rodforce.app.sequence_schemas import SequenceFrame, SequenceRequest, SequenceSettings
-from rodforce.solver.methods.sequence_runs import SequenceSession, estimate_sequence
+from rodforce.solver.methods.sequence_runner import FrameOutcome, SequenceRunner
 from rodforce.solver.methods.tracks import TrackLinker
+
+MAX_ID_CHARS = 128
+"""The longest frame id echoed in a reply (a longer one is refused by the schema)."""
 
 
 class FrameFailed(Exception):
@@ -31,8 +34,9 @@ def frame_base(index: int, raw) -> dict:
     """``index``, and ``id`` / ``t_s`` echoed even when the frame is invalid."""
     base: dict = {"index": index, "id": None, "t_s": None}
     if isinstance(raw, dict):
-        if type(raw.get("id")) in (str, int):
-            base["id"] = raw["id"]
+        fid = raw.get("id")
+        if type(fid) is int or (type(fid) is str and len(fid) <= MAX_ID_CHARS):
+            base["id"] = fid
         if type(raw.get("t_s")) in (int, float):
             base["t_s"] = float(raw["t_s"])
     return base
@@ -47,9 +51,10 @@ def frame_problem(svc, settings: SequenceSettings, raw, prefix: str):
         return FrameFailed(errors.frame_error(exc, prefix)), []
 
 
-def render(svc, base: dict, result, warnings: list[str], prefix: str,
+def render(svc, base: dict, outcome: FrameOutcome, warnings: list[str], prefix: str,
            request_id: str | None) -> dict:
-    """A frame's reply entry from its result (or its exception)."""
+    """A frame's reply entry from its outcome."""
+    result = outcome.result if outcome.error is None else outcome.error
     if isinstance(result, FrameFailed):
         svc.metrics.frames.labels("sequence", "invalid").inc()
         return {**base, "error": result.error.body(request_id)}
@@ -64,21 +69,18 @@ def render(svc, base: dict, result, warnings: list[str], prefix: str,
     return {**body, **base}
 
 
-def tracks_out(linker: TrackLinker, bases: list[dict]) -> list[dict]:
-    """The ``tracks`` of a reply, with frame ids from ``bases`` (one per frame)."""
-    def name(i: int):
-        return bases[i]["id"] if bases[i]["id"] is not None else i
+def tracks_out(linker: TrackLinker, name) -> list[dict]:
+    """The ``tracks`` of a reply; ``name(index)`` is a frame's id (or its index)."""
+    return [{"track_id": t.track_id, "first_frame": name(t.first_frame),
+             "last_frame": name(t.last_frame), "first_index": t.first_frame,
+             "last_index": t.last_frame, "frames_seen": t.frames_seen,
+             "s_mm_first": t.s_mm_first, "s_mm_last": t.s_mm_last,
+             "mean_magnitude_mN": t.mean_magnitude_mN,
+             "max_magnitude_mN": t.max_magnitude_mN} for t in linker.tracks]
 
-    out = []
-    for t in linker.tracks:
-        out.append({
-            "track_id": t.track_id, "first_frame": name(t.frames[0]),
-            "last_frame": name(t.frames[-1]), "first_index": t.frames[0],
-            "last_index": t.frames[-1], "frames_seen": len(t.frames),
-            "s_mm_first": t.s_mm[0], "s_mm_last": t.s_mm[-1],
-            "mean_magnitude_mN": sum(t.magnitude_mN) / len(t.magnitude_mN),
-            "max_magnitude_mN": max(t.magnitude_mN)})
-    return out
+
+def _name_of(base: dict):
+    return base["id"] if base["id"] is not None else base["index"]
 
 
 def run_sequence(svc, body: SequenceRequest, request_id: str | None = None) -> dict:
@@ -90,34 +92,44 @@ def run_sequence(svc, body: SequenceRequest, request_id: str | None = None) -> d
         p, w = frame_problem(svc, body, raw, f"frames[{i}]")
         problems.append(p)
         notes.append(w)
-    results, linker = estimate_sequence(problems, body.tracking.to_solver(), svc.estimate_fn)
-    frames = [render(svc, bases[i], r, notes[i], f"frames[{i}]", request_id)
-              for i, r in enumerate(results)]
+    runner = SequenceRunner(body.tracking.to_solver(), svc.estimate_fn)
+    outcomes = runner.solve(problems)
+    frames = [render(svc, bases[o.index], o, notes[o.index], f"frames[{o.index}]",
+                     request_id) for o in outcomes]
     ok = sum(1 for f in frames if "error" not in f)
-    return {"frames": frames, "tracks": tracks_out(linker, bases), "succeeded": ok,
-            "failed": len(frames) - ok, "time_ms": (time.perf_counter() - t0) * 1e3}
+    return {"frames": frames, "tracks": tracks_out(runner.linker, lambda i: _name_of(bases[i])),
+            "succeeded": ok, "failed": len(frames) - ok,
+            "time_ms": (time.perf_counter() - t0) * 1e3}
 
 
 class StreamRun:
-    """One live stream: the settings, the causal session and the frames' ids."""
+    """One live stream: the settings, the causal runner and the names of the frames
+    that begin or end a track (nothing else is kept per frame)."""
 
     def __init__(self, svc, settings: SequenceSettings) -> None:
         self.svc = svc
         self.settings = settings
-        self.session = SequenceSession(settings.tracking.to_solver(), svc.estimate_fn)
-        self.bases: list[dict] = []
+        self.runner = SequenceRunner(settings.tracking.to_solver(), svc.estimate_fn)
+        self._names: dict[int, str | int] = {}
 
     def push(self, index: int, raw) -> dict:
         """Solve the frame received as number ``index`` (frames skipped by a stream that
         fell behind leave gaps, which the drift bound scales with); its reply entry."""
         base = frame_base(index, raw)
-        while len(self.bases) < index:
-            self.bases.append({"index": len(self.bases), "id": None, "t_s": None})
-        self.bases.append(base)
-        i = index
         prefix = "frame"
         p, w = frame_problem(self.svc, self.settings, raw, prefix)
-        return render(self.svc, base, self.session.push(i, p), w, prefix, None)
+        out = self.runner.push(p, index)
+        if out.result is not None and out.result.forces:
+            self._names[index] = _name_of(base)
+            self._forget()
+        return render(self.svc, base, out, w, prefix, None)
+
+    def _forget(self) -> None:
+        """Keep the names of the frames a track begins or (so far) ends in."""
+        if len(self._names) > 4 * len(self.runner.linker.tracks) + 64:
+            used = {f for t in self.runner.linker.tracks for f in (t.first_frame,
+                                                                  t.last_frame)}
+            self._names = {i: v for i, v in self._names.items() if i in used}
 
     def tracks(self) -> list[dict]:
-        return tracks_out(self.session.linker, self.bases)
+        return tracks_out(self.runner.linker, lambda i: self._names.get(i, i))

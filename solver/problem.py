@@ -236,6 +236,10 @@ class Result:
     point_noise_mm: float | None = None  # model-free noise seen in the points (mm)
     point_order: str | None = None  # the order the input points were taken in
     point_order_source: str | None = None  # "request" or "data"
+    # A sequence frame answered by the single-frame fallback: {"method", "reason", "kind"}.
+    fallback: dict | None = None
+    # A frame of a sequence that could not be solved: its error entry (library replies).
+    error: dict | None = None
 
     SHAPE_POINTS = 101
 
@@ -262,6 +266,8 @@ class Result:
         }
         if self.certificate is not None:
             solver["certificate"] = self.certificate
+        if self.fallback is not None:
+            solver["fallback"] = dict(self.fallback)
         if self.constraint_violation:
             solver["constraint_violation"] = {
                 k: _number(v, scale if k in ("friction", "sliding") else 1.0)

@@ -12,8 +12,10 @@ extension:
 A recording is one Dask task, solved by the code of the route (:func:`run_sequence`, or
 the ``/v1/estimate`` path for a single frame), so its rows are that reply's. A pooled,
 centred-window recording longer than ``chunk_frames`` is split into chunks that run in
-parallel (:func:`plan_chunks`, :func:`_solve_chunk`); their track ids are linked once,
-in frame order, on the client.
+parallel (cut by the solver's
+:func:`~rodforce.solver.methods.sequence_runner.plan_chunks`, each solved by the same
+sequence runner as the route); their track ids are linked once, in frame order, on the
+client.
 
 The client reads the inputs and writes the outputs; workers need no access to either.
 Under ``out``: ``forces/``, ``frames/``, ``errors/`` (hive-partitioned Parquet,
@@ -38,12 +40,11 @@ from rodforce.app.reanalyze.tasks import (
     Task,
     join_parts,
     make_tasks,
-    plan_chunks,
     run_task,
     worker_info,
 )
 
 __all__ = ["BLAS_ENV", "DEFAULT_CHUNK_CONTEXT", "DEFAULT_CHUNK_FRAMES", "METHODS", "TABLES",
            "Loaded", "ReanalyzeError", "Store", "Summary", "Task", "find_inputs", "join_parts",
-           "load_input", "make_tasks", "plan_chunks", "read_table", "reanalyze",
+           "load_input", "make_tasks", "read_table", "reanalyze",
            "recording_rows", "run_task", "worker_info"]

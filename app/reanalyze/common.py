@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from importlib import metadata
 
-from rodforce.errors import InputError
-
 BLAS_ENV = {"OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
 
@@ -27,18 +25,16 @@ DEFAULT_CHUNK_FRAMES = 2000
 DEFAULT_CHUNK_CONTEXT = 32
 
 
-"""Frames solved before a chunk's first frame (and discarded) so that its warm starts
-and cached polished fits approach the whole run's (docs/reanalyze.md has the numbers)."""
-
-
-SAFE_SOLVE_ERRORS = (InputError, ArithmeticError, RuntimeError, ValueError)
+"""Frames given to a chunk before its first answered frame: room for its first centred
+windows (``W // 2`` frames) when frames before it are bad."""
 
 
 class ReanalyzeError(Exception):
     """A run that cannot start: no inputs, two inputs with one name, no scheduler, an
     output folder in use. The CLI exits with status 2."""
 
-def _version(pkg: str) -> str:
+def package_version(pkg: str) -> str:
+    """The installed version of ``pkg``, or \"not installed\"."""
     try:
         return metadata.version(pkg)
     except metadata.PackageNotFoundError:

@@ -123,7 +123,7 @@ def load_input(path: Path, method: str | None = None) -> Loaded:
         raw = path.read_bytes()
     except OSError as exc:
         return Loaded(path.stem, path, "", "invalid",
-                      problems=[_problem("file", f"cannot be read: {exc}", "os_error")])
+                      problems=[problem_entry("file", f"cannot be read: {exc}", "os_error")])
     rec = Loaded(path.stem, path, hashlib.sha256(raw).hexdigest(), "invalid")
     try:
         text = raw.decode("utf-8")
@@ -140,10 +140,10 @@ def load_input(path: Path, method: str | None = None) -> Loaded:
             raise InputError("file", "must be a JSON object: a sequence request, a frame, "
                              "or JSON Lines with a settings line first")
     except UnicodeDecodeError as exc:
-        rec.problems = [_problem("file", f"not UTF-8 text: {exc}", "json_invalid")]
+        rec.problems = [problem_entry("file", f"not UTF-8 text: {exc}", "json_invalid")]
         return rec
     except InputError as exc:
-        rec.problems = [_problem(exc.field, exc.problem, "json_invalid")]
+        rec.problems = [problem_entry(exc.field, exc.problem, "json_invalid")]
         return rec
     if method is not None:
         data = {**data, "method": method}
@@ -161,5 +161,6 @@ def load_input(path: Path, method: str | None = None) -> Loaded:
     return rec
 
 
-def _problem(field_: str, message: str, type_: str, error: str = "invalid_request") -> dict:
+def problem_entry(field_: str, message: str, type_: str, error: str = "invalid_request") -> dict:
+    """One row of a recording's problems: field, message, type and error kind."""
     return {"field": field_, "message": message, "type": type_, "error": error}

@@ -31,9 +31,9 @@ from rodforce.app.reanalyze.common import (
     DEFAULT_CHUNK_FRAMES,
     METHODS,
     ReanalyzeError,
-    _version,
+    package_version,
 )
-from rodforce.app.reanalyze.inputs import Loaded, _problem, find_inputs, load_input
+from rodforce.app.reanalyze.inputs import Loaded, find_inputs, load_input, problem_entry
 from rodforce.app.reanalyze.tables import Store, recording_rows
 from rodforce.app.reanalyze.tasks import join_parts, make_tasks, run_task, worker_info
 
@@ -83,13 +83,13 @@ class Summary:
 
 def _versions() -> dict:
     return {"python": platform.python_version(),
-            **{p: _version(p) for p in ("rodforce", "numpy", "scipy", "cvxpy", "pydantic",
+            **{p: package_version(p) for p in ("rodforce", "numpy", "scipy", "cvxpy", "pydantic",
                                         "dask", "distributed", "pyarrow")}}
 
 
 def _fingerprint(settings: Settings, options: dict) -> str:
     """What the results depend on besides the input: options, limits, version."""
-    key = {"options": options, "version": _version("rodforce"),
+    key = {"options": options, "version": package_version("rodforce"),
            "limits": {k: getattr(settings, k) for k in ("max_nodes", "max_grid_candidates",
                                                          "max_time_limit_ms")}}
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
@@ -291,7 +291,7 @@ class _Run:
              "frames": len(rows["frames"]), "frames_failed": n_failed,
              "forces": len(rows["forces"]), "errors": len(rows["errors"]), "tasks": parts,
              "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-             "rodforce": _version("rodforce")}
+             "rodforce": package_version("rodforce")}
         self.store.write(rec.name, rows, m)
         self.summary.failed += int(failed)
         self.summary.done += int(not failed)
@@ -317,7 +317,7 @@ class _Run:
                     cluster.close()
             raise ReanalyzeError(f"the workers cannot run rodforce ({type(exc).__name__}: "
                                  f"{exc}); install rodforce[service,reanalyze] there") from None
-        mine = _version("rodforce")
+        mine = package_version("rodforce")
         other = sorted({w["rodforce"] for w in info.values()} - {mine})
         if other:
             warnings.warn(f"workers run rodforce {', '.join(other)}, this client {mine}: "
@@ -411,6 +411,6 @@ def _task_failure(exc: BaseException) -> dict:
     from distributed import KilledWorker
 
     if isinstance(exc, KilledWorker):
-        return _problem("", "its workers died while solving it (out of memory?); a rerun "
+        return problem_entry("", "its workers died while solving it (out of memory?); a rerun "
                         "tries it again", "worker_died", "task_failed")
-    return _problem("", f"{type(exc).__name__}: {exc}", "internal_error", "internal_error")
+    return problem_entry("", f"{type(exc).__name__}: {exc}", "internal_error", "internal_error")

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import os
 import platform
 import time
@@ -16,14 +15,20 @@ from pydantic import ValidationError
 
 from rodforce.app import errors
 from rodforce.app.errors import ApiError
-from rodforce.app.reanalyze.common import BLAS_ENV, SAFE_SOLVE_ERRORS, _version
-from rodforce.app.reanalyze.inputs import Loaded, _problem
+from rodforce.app.reanalyze.common import BLAS_ENV, package_version
+from rodforce.app.reanalyze.inputs import Loaded, problem_entry
 from rodforce.app.schemas import EstimateRequest
 from rodforce.app.sequence_schemas import SequenceRequest
 from rodforce.app.sequences import frame_base, frame_problem, render, run_sequence
 from rodforce.app.service import Service
 from rodforce.app.settings import Settings
 from rodforce.errors import InputError
+from rodforce.solver.methods.sequence_runner import (
+    FrameOutcome,
+    LinkInput,
+    SequenceRunner,
+    plan_chunks,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,8 +38,8 @@ class Task:
     ``kind`` "sequence": ``data`` is the whole sequence request; "frame": an estimate
     request; "chunk": the settings with ``data["frames"]`` the frames ``[first, first +
     len)`` of a recording of ``total`` frames, of which ``[lo, hi)`` are returned;
-    ``grid`` (M,) mm is the recording's common candidate grid (None: the chunk starts the
-    recording and finds it itself).
+    ``grid`` (M,) mm is the recording's common candidate grid. ``settings`` are only the
+    limits a solve needs (:func:`solve_settings`): no API key, origins or pool sizes.
     """
 
     recording: str
@@ -57,65 +62,34 @@ class Task:
         return len(self.data["frames"]) if self.kind == "sequence" else 1
 
 
-def plan_chunks(n: int, window: int, chunk_frames: int, context: int
-                ) -> list[tuple[int, int, int, int]]:
-    """Chunks ``(first, lo, hi, last)`` of a recording of ``n`` frames: frames ``[first,
-    last)`` are solved, ``[lo, hi)`` kept. One chunk when ``n <= chunk_frames`` (or
-    ``chunk_frames < 1``); else ``ceil(n / chunk_frames)`` chunks of near equal size, each
-    with ``max(context, window)`` frames before it and ``window`` after it (a centred
-    window of ``window`` frames reaches ``window // 2`` frames either side)."""
-    if chunk_frames < 1 or n <= chunk_frames:
-        return [(0, 0, n, n)]
-    k = math.ceil(n / chunk_frames)
-    bounds = [j * n // k for j in range(k + 1)]
-    before, after = max(context, window), window
-    return [(max(0, a - before), a, b, min(n, b + after))
-            for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+def solve_settings(settings: Settings) -> Settings:
+    """The part of the service's settings that a worker's solve needs (the limits on a
+    frame); the rest (API key, origins, pool and stream settings) stays at its default
+    and is not sent to the workers."""
+    keep = ("max_body_mb", "max_nodes", "max_grid_candidates", "max_batch_frames",
+            "max_loads", "max_time_limit_ms")
+    return Settings(**{k: getattr(settings, k) for k in keep}, workers=1)
 
 
 def make_tasks(rec: Loaded, settings: Settings, svc: Service, chunk_frames: int,
                context: int) -> list[Task]:
-    """The tasks of one loaded recording (several only for a long pooled one)."""
+    """The tasks of one loaded recording (several only for a long pooled one, as the
+    solver's :func:`~rodforce.solver.methods.sequence_runner.plan_chunks` cuts it)."""
+    settings = solve_settings(settings)
     if rec.kind == "frame":
         return [Task(rec.name, "frame", rec.data, settings)]
     body, data = rec.body, rec.data
     n = len(body.frames)
-    plan = plan_chunks(n, body.tracking.window_frames, chunk_frames, context)
-    grid = _chunkable(svc, body, plan) if len(plan) > 1 else None
-    if grid is None:
+    problems = (frame_problem(svc, body, raw, f"frames[{i}]")[0]
+                for i, raw in enumerate(body.frames))
+    plan = plan_chunks(problems, n, body.tracking.to_solver(), chunk_frames, context)
+    if plan is None:
         return [Task(rec.name, "sequence", data, settings)]
     shared = {k: v for k, v in data.items() if k != "frames"}
-    return [Task(rec.name, "chunk", {**shared, "frames": data["frames"][first:last]},
-                 settings, part=j, parts=len(plan), first=first, lo=lo, hi=hi, total=n,
-                 grid=None if j == 0 else grid)
-            for j, (first, lo, hi, last) in enumerate(plan)]
-
-
-def _chunkable(svc: Service, body: SequenceRequest, plan: list) -> np.ndarray | None:
-    """The recording's common grid when it may be chunked (pooled centred windows, as
-    :func:`rodforce.solver.methods.sequence_runs.estimate_sequence` decides from its first
-    readable frame; the grid is the first frame's that has one), else None."""
-    from rodforce.solver.methods.sequence_runs import pooled
-    from rodforce.solver.model.grid import grid_for_problem
-
-    if body.tracking.causal:
-        return None
-    first = None
-    for i, raw in enumerate(body.frames):
-        p, _ = frame_problem(svc, body, raw, f"frames[{i}]")
-        if isinstance(p, Exception):
-            continue
-        if first is None:
-            first = p
-            if not pooled(p):
-                return None
-        try:
-            grid = grid_for_problem(p)
-        except SAFE_SOLVE_ERRORS:
-            continue
-        # the later chunks are given this grid: no frame before its source may be in them
-        return grid if plan[1][0] >= i else None
-    return None
+    return [Task(rec.name, "chunk", {**shared, "frames": data["frames"][c.first:c.last]},
+                 settings, part=j, parts=len(plan), first=c.first, lo=c.lo, hi=c.hi,
+                 total=n, grid=c.grid)
+            for j, c in enumerate(plan)]
 
 
 _SERVICES: dict[Settings, Service] = {}
@@ -135,7 +109,7 @@ def worker_info() -> dict:
     """Run on every worker before the first task: imports the solver, says what runs."""
     import rodforce.solver.methods.estimate  # noqa: F401
 
-    return {"rodforce": _version("rodforce"), "python": platform.python_version(),
+    return {"rodforce": package_version("rodforce"), "python": platform.python_version(),
             "pid": os.getpid(), **{k: os.environ.get(k, "unset") for k in BLAS_ENV}}
 
 
@@ -157,7 +131,7 @@ def run_task(task: Task) -> dict:
         out["error"] = [{**e, "error": "invalid_request"}
                         for e in errors.field_errors(exc.errors())]
     except InputError as exc:  # what the sequence route answers with a 422
-        out["error"] = [_problem(exc.field, exc.problem, "value_error")]
+        out["error"] = [problem_entry(exc.field, exc.problem, "value_error")]
     out["frames"] = [_compact(f) for f in out["frames"]]
     out.update(task_s=time.perf_counter() - t0, pid=os.getpid())
     return out
@@ -182,53 +156,32 @@ def _solve_frame(svc: Service, data: dict) -> dict:
 
 
 def _solve_chunk(svc: Service, task: Task) -> tuple[list[dict], dict[int, list]]:
-    """Frames ``[lo, hi)`` of a recording, solved from its frames ``[first, last)``.
-
-    :func:`rodforce.solver.methods.sequence_runs.prepare_frames` and
-    :func:`~rodforce.solver.methods.sequence_runs.solve_targets` on the chunk, with the
-    recording's global frame indices and common grid: every frame is prepared in order
-    (each warm-started from the previous), and every target from ``first`` on is solved
-    (those before ``lo`` are discarded: they fill the frames' caches of polished fits and
-    the windows' shared paths as the whole run would). Track ids are not assigned here:
-    ``links[i]`` holds what :func:`rodforce.solver.methods.sequence_runs.assign_tracks` would
-    pass to the linker, ``[s_mm, side, magnitude_mN, earlier]``, and the client links
-    them in frame order.
-    """
-    from rodforce.solver.methods.sequence_frames import FrameData
-    from rodforce.solver.methods.sequence_runs import (
-        CommonGrid,
-        link_inputs,
-        prepare_frames,
-        solve_targets,
-    )
-    from rodforce.solver.problem import Result
-
+    """Frames ``[lo, hi)`` of a recording, answered by the sequence runner from its
+    frames ``[first, last)`` on the recording's common grid, with the recording's frame
+    indices. Track ids are not assigned here: ``links[i]`` is what the linker needs of
+    frame ``i`` (:class:`~rodforce.solver.methods.sequence_runner.LinkInput` as a list),
+    and :func:`join_parts` links the chunks once, in frame order."""
     body = SequenceRequest.model_validate(task.data)
-    tracking = body.tracking.to_solver()
-    tracking.validate()
-    W, half = tracking.window_frames, tracking.window_frames // 2
-    first, last = task.first, task.first + len(body.frames)
-    bases, notes, problems = {}, {}, {}
-    grid_for = CommonGrid() if task.grid is None else (lambda _p, g=task.grid: g)
+    first = task.first
+    bases, notes, problems = {}, {}, []
     for j, raw in enumerate(body.frames):
         i = first + j
         bases[i] = frame_base(i, raw)
-        problems[i], notes[i] = frame_problem(svc, body, raw, f"frames[{i}]")
-    prepared = prepare_frames(problems, grid_for)
-    good = [i for i, fd in prepared.items() if isinstance(fd, FrameData)]
-    where = {i: k for k, i in enumerate(good)}
-    solved = solve_targets(prepared, tracking, range(first, task.hi))
+        p, notes[i] = frame_problem(svc, body, raw, f"frames[{i}]")
+        problems.append(p)
+    runner = SequenceRunner(body.tracking.to_solver(), svc.estimate_fn, grid_mm=task.grid,
+                            link_tracks=False)
+    outcomes: list[FrameOutcome] = runner.solve(problems, first_index=first,
+                                                keep=range(task.lo, task.hi),
+                                                total=task.total)
     frames, links = [], {}
-    for i in range(task.lo, task.hi):
-        res, early = solved[i]
-        if isinstance(res, Result):
-            links[i] = [*link_inputs(res), early]
-            pos = where[i]
-            if (pos - half < 0 < first) or (pos - half > len(good) - W and last < task.total):
-                res.warnings.append("reanalyze: this frame's window was cut at a chunk edge "
-                                    "(bad frames in the chunk's context); rerun with a "
-                                    "larger --chunk-context")
-        frames.append(render(svc, bases[i], res, notes[i], f"frames[{i}]", None))
+    for o in outcomes:
+        if o.result is not None and o.link is not None:
+            links[o.index] = [list(o.link.s_mm), list(o.link.side),
+                              list(o.link.magnitude_mN),
+                              None if o.link.earlier is None else list(o.link.earlier)]
+        frames.append(render(svc, bases[o.index], o, notes[o.index], f"frames[{o.index}]",
+                             None))
     return frames, links
 
 
@@ -259,8 +212,8 @@ def join_parts(parts: list[dict], drift_mm: float | None) -> list[dict]:
         if link is None:
             continue
         s, side, mag, early = link
-        ids = linker.link(fr["index"], np.array(s, dtype=float), np.array(side, dtype=float),
-                          np.array(mag, dtype=float), early)
+        ids = LinkInput(tuple(s), tuple(side), tuple(mag),
+                        None if early is None else tuple(early)).link(linker, fr["index"])
         for force, tid in zip(fr["forces"], ids, strict=True):
             force["track_id"] = int(tid)
     return frames

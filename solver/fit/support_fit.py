@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -30,6 +31,16 @@ from rodforce.solver.uncertainty.intervals import (
 from rodforce.solver.uncertainty.positions import profiled_intervals
 
 Z95 = 1.959963984540054
+
+
+class IntervalInputs(NamedTuple):
+    """What a fit's intervals are computed from: the projected design ``Ar`` (rows, K·d),
+    data ``yr`` (rows,) mm, the row count, and the noise variance ``sigma2_mm2`` (mm²)."""
+
+    Ar: np.ndarray
+    yr: np.ndarray
+    rows: int
+    sigma2_mm2: float
 
 
 @dataclass
@@ -67,9 +78,8 @@ class SupportFit:
     lin: Linearization
     violations: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
-    # What the intervals were computed from: (Ar, yr, rows, sigma2), for
-    # :meth:`with_estimated_positions`.
-    interval_inputs: tuple | None = field(default=None, repr=False)
+    # What the intervals were computed from, for :meth:`with_estimated_positions`.
+    interval_inputs: IntervalInputs | None = field(default=None, repr=False)
     # 95 % interval [lo, hi] (K, 2) mm of each position, when the positions were estimated.
     s_ci95_range_mm: np.ndarray | None = None
     # The data contradict the friction or sliding rule (:func:`friction_contradicted`):
@@ -466,6 +476,6 @@ def fit_support(
             sliding.name: sliding.violation(forces, tangents),
         },
         warnings=notes,
-        interval_inputs=(Ar, yr, rows, sigma2_ci),
+        interval_inputs=IntervalInputs(Ar, yr, rows, sigma2_ci),
         rules_contradicted=bool(contradicted),
     )

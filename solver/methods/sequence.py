@@ -31,12 +31,13 @@ single-frame search's bound does); a third force is the best given the pair's pa
 spans are exact given the paths. Magnitudes are per frame.
 
 Running it over a recording or a stream, and the track ids:
-:mod:`rodforce.solver.methods.sequence_runs`.
+:mod:`rodforce.solver.methods.sequence_runner`.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,11 +52,37 @@ from rodforce.solver.methods.sequence_frames import FrameData
 from rodforce.solver.problem import Result
 from rodforce.solver.search.window import best_path, best_span, best_track_path
 
-__all__ = ["MAX_POOLED_FORCES", "MAX_WINDOW_FRAMES", "THREE_FORCE_SWEEPS", "Tracking",
-           "WindowChoice", "decide", "finish_frame"]
+__all__ = ["MAX_POOLED_FORCES", "MAX_WINDOW_FRAMES", "POLISH_RUNAWAY_DRIFTS",
+           "POLISH_RUNAWAY_MM", "THREE_FORCE_SWEEPS", "Deadline", "DeadlineExceeded",
+           "FrameAnswer", "Tracking", "WindowChoice", "decide", "finish_frame"]
 
 MAX_WINDOW_FRAMES = 64
 MAX_POOLED_FORCES = 3
+POLISH_RUNAWAY_DRIFTS = 3.0
+POLISH_RUNAWAY_MM = 2.0
+"""A span frame's polished position farther from its grid cell than
+``POLISH_RUNAWAY_DRIFTS × max_drift_mm_per_frame + POLISH_RUNAWAY_MM`` ran off to
+another local minimum (a neighbouring contact's): its grid position is used instead."""
+
+
+class DeadlineExceeded(Exception):
+    """A frame's pooled search ran past its ``time_limit_ms``."""
+
+
+@dataclass(frozen=True)
+class Deadline:
+    """When a frame's pooled search must stop: ``at_s`` on :func:`time.perf_counter`'s
+    clock (None: no limit). :meth:`check` raises :class:`DeadlineExceeded` past it; the
+    search calls it between its steps, so a frame overruns by at most one step."""
+
+    at_s: float | None = None
+
+    def check(self) -> None:
+        if self.at_s is not None and time.perf_counter() > self.at_s:
+            raise DeadlineExceeded
+
+
+NO_DEADLINE = Deadline()
 
 
 @dataclass(frozen=True)
@@ -112,26 +139,29 @@ def _reach(frames: list[FrameData], drift_mm: float) -> list[int]:
 
 
 def decide(frames: list[FrameData], target: int, drift_mm: float,
-           cache: dict | None = None) -> WindowChoice:
+           cache: dict | None = None, deadline: Deadline = NO_DEADLINE) -> WindowChoice:
     """Count and support of ``frames[target]`` from its window ``frames`` (time order).
 
     Up to two forces: the exact birth-and-death path
     (:func:`~rodforce.solver.search.window.best_track_path`); three: the three-force path
     with each force's span, taken when its score is lower. ``cache`` keeps the paths of
-    a window for the other targets of the same window (a recording's first and last
-    frames share one).
+    a window for the other targets of the same window and the same prices (a
+    recording's first and last frames share one when their τ agree); its key holds
+    everything the paths depend on, so the answer does not depend on which target
+    asked first.
     """
-    key = tuple(f.index for f in frames)
+    fd_t = frames[target]
+    count = fd_t.cs.count
+    key = (tuple(f.index for f in frames), float(fd_t.tau), count.k_min, count.k_max,
+           float(drift_mm))
     if cache is not None and key in cache:
         options = cache[key]
     else:
-        options = _window_options(frames, target, drift_mm)
+        options = _window_options(frames, target, drift_mm, deadline)
         if cache is not None:
             cache[key] = options
     W = len(frames)
-    fd_t = frames[target]
-    k_min = fd_t.cs.count.k_min
-    usable = {k: v for k, v in options.items() if len(v[2][target]) >= k_min}
+    usable = {k: v for k, v in options.items() if len(v[2][target]) >= count.k_min}
     if not usable:
         raise InputError("contacts", "no support satisfies the count, spacing and range "
                          "constraints in this window")
@@ -144,7 +174,8 @@ def decide(frames: list[FrameData], target: int, drift_mm: float,
                         {k: v[0] for k, v in usable.items()})
 
 
-def _window_options(frames: list[FrameData], target: int, drift_mm: float) -> dict:
+def _window_options(frames: list[FrameData], target: int, drift_mm: float,
+                    deadline: Deadline) -> dict:
     """The window's candidate explanations: ``{name: (score, supports, labels)}``."""
     fd_t = frames[target]
     k_min = fd_t.cs.count.k_min
@@ -163,18 +194,20 @@ def _window_options(frames: list[FrameData], target: int, drift_mm: float) -> di
         if np.isfinite(tp.cost):
             options["0-2"] = (tp.cost, tp.supports, tp.labels)
     if k_max >= 3:
-        three = _three_force_option(frames, reach, kappa, tau)
+        deadline.check()
+        three = _three_force_option(frames, reach, kappa, tau, deadline)
         if three is not None:
             options["3"] = three
     return options
 
 
-def _three_force_option(frames, reach, kappa, tau) -> tuple[float, list, list] | None:
+def _three_force_option(frames, reach, kappa, tau, deadline: Deadline
+                        ) -> tuple[float, list, list] | None:
     """Three forces over the window, each present in its best span: ``(score, supports
     per frame, labels per frame)``, or None when one of them is nowhere worth its price."""
     W = len(frames)
     pair = best_path([f.costs[2] for f in frames], reach)
-    path, full = _three_force_path(frames, pair.supports, reach)
+    path, full = _three_force_path(frames, pair.supports, reach, deadline)
     active = np.zeros((W, 3), dtype=bool)
     score = 0.0
     for k in range(3):
@@ -193,13 +226,13 @@ def _three_force_option(frames, reach, kappa, tau) -> tuple[float, list, list] |
 THREE_FORCE_SWEEPS = 2
 
 
-def _three_force_path(frames: list[FrameData], pair: np.ndarray, reach: list[int]
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def _three_force_path(frames: list[FrameData], pair: np.ndarray, reach: list[int],
+                      deadline: Deadline) -> tuple[np.ndarray, np.ndarray]:
     """A path of three forces: the best third given the pair's path, then each force's
     path again given the other two, and each pair's given the third
     (:data:`THREE_FORCE_SWEEPS` sweeps of block coordinate descent; each step is an
-    exact path, so the window cost never rises). Moving one force at a time left two
-    forces of a weak-third frame 10 mm off where the pair moved together found them."""
+    exact path, so the window cost never rises). The pair moves are there because two
+    forces whose magnitudes trade against each other only move together."""
     W = len(frames)
     third = best_path([f.third_costs(*pair[n]) for n, f in enumerate(frames)], reach)
     path = np.sort(np.hstack([pair, third.supports]), axis=1)
@@ -207,12 +240,14 @@ def _three_force_path(frames: list[FrameData], pair: np.ndarray, reach: list[int
     for _ in range(THREE_FORCE_SWEEPS):
         moved = False
         for k in range(3):  # one force's path given the other two
+            deadline.check()
             rest = np.delete(path, k, axis=1)
             p = best_path([f.third_costs(*rest[n]) for n, f in enumerate(frames)], reach)
             if p.cost < float(np.sum(full)) - 1e-9:
                 path = np.sort(np.hstack([rest, p.supports]), axis=1)
                 full, moved = p.frame_costs, True
         for k in range(3):  # two forces' paths given the third: they move together
+            deadline.check()
             keep = path[:, k]
             p = best_path([f.pair_costs_given(int(keep[n])) for n, f in enumerate(frames)],
                           reach)
@@ -221,7 +256,8 @@ def _three_force_path(frames: list[FrameData], pair: np.ndarray, reach: list[int
                 full, moved = p.frame_costs, True
         if not moved:
             break
-    assert path.shape == (W, 3)
+    if path.shape != (W, 3):
+        raise RuntimeError(f"three-force path of shape {path.shape}, expected ({W}, 3)")
     return path, full
 
 
@@ -245,9 +281,8 @@ def _trajectory(frames_f: np.ndarray, s: np.ndarray, w: np.ndarray, t: int,
     from frame to frame (a smooth segmentation error, a model error that moves with the
     shape), and the pooled interval must not claim more than the scatter shows.
 
-    A slope kept only when significant was tried: contacts held still gained little,
-    and weak contacts advanced 1 mm a frame lost their motion (position error
-    0.57 → 1.11 mm on the benchmark's ``advancing`` sequences).
+    The slope is always fitted (within the bound), not only when significant: weak
+    contacts that advance would otherwise lose their motion.
     """
     x = frames_f - t
     if len(s) == 0 or np.sum(w) <= 0:
@@ -271,42 +306,68 @@ def _birge(residual: np.ndarray, w: np.ndarray, params: int) -> float:
     return max(1.0, float(np.sum(w * residual**2)) / dof) if dof > 0 else 1.0
 
 
+@dataclass
+class FrameAnswer:
+    """A target frame's answer: its ``result`` (forces in increasing ``s``) and, per
+    force in the same order, where the window places the same contact in the earlier
+    frames of its span (``{frame index: s_mm}``: what the track linker associates by)."""
+
+    result: Result
+    earlier: list[dict[int, float]]
+
+
+def _span_position(frames: list[FrameData], choice: WindowChoice, span: list, t: int,
+                   tracking: Tracking, deadline: Deadline) -> tuple[float, float, float]:
+    """One contact's position at frame index ``t`` from its span: the trajectory's
+    intercept ``a``, and the information (1/mm²) and offset (mm) of the prior that the
+    span's other frames give it."""
+    drift = tracking.max_drift_mm_per_frame
+    fr, s, w = [], [], []
+    for n, idx in span:
+        deadline.check()
+        other = frames[n]
+        sup = _span_support(choice, n)
+        pol = other.polished(sup)
+        k = sup.index(idx)
+        s_k = float(pol.s_mm[k])
+        if abs(s_k - other.grid[idx]) > POLISH_RUNAWAY_DRIFTS * drift + POLISH_RUNAWAY_MM:
+            s_k = float(other.grid[idx])
+        fr.append(other.index)
+        s.append(s_k)
+        w.append(float(other.shift_information(sup)[k]))
+    fr_a, s_a, w_a = np.array(fr), np.array(s), np.array(w)
+    a, _ = _trajectory(fr_a, s_a, w_a, t, drift)
+    rest = fr_a != t
+    a_ex, var_ex = _trajectory(fr_a[rest], s_a[rest], w_a[rest], t, drift)
+    return (a, 0.0 if not np.isfinite(var_ex) else 1.0 / var_ex,
+            0.0 if not np.isfinite(a_ex) else a_ex - a)
+
+
 def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
-                 tracking: Tracking, t0: float) -> Result:
-    """The result of ``frames[target]`` from its window's choice."""
+                 tracking: Tracking, t0: float, deadline: Deadline = NO_DEADLINE
+                 ) -> FrameAnswer:
+    """The answer of ``frames[target]`` from its window's choice: each present contact
+    positioned from its span (:func:`_span_position`), the frame's own constrained fit
+    at those positions, intervals with the span's prior on the positions."""
     fd = frames[target]
     cs, model = fd.cs, fd.model
+    earlier: list[dict[int, float]] = []
     if choice.count == 0:
         result = no_force_result(model, t0)
     else:
-        s_hat, prior_info, prior_off = [], [], []
-        for span in choice.spans:
-            fr, s, w = [], [], []
-            for n, idx in span:
-                other = frames[n]
-                sup = _span_support(choice, n)
-                pol = other.polished(sup)
-                k = sup.index(idx)
-                s_k = float(pol.s_mm[k])
-                if abs(s_k - other.grid[idx]) > 3.0 * tracking.max_drift_mm_per_frame + 2.0:
-                    s_k = float(other.grid[idx])  # polish ran off to another minimum
-                fr.append(other.index)
-                s.append(s_k)
-                w.append(float(other.shift_information(pol)[k]))
-            fr_a, s_a, w_a = np.array(fr), np.array(s), np.array(w)
-            a, _ = _trajectory(fr_a, s_a, w_a, fd.index, tracking.max_drift_mm_per_frame)
-            rest = fr_a != fd.index
-            a_ex, var_ex = _trajectory(fr_a[rest], s_a[rest], w_a[rest], fd.index,
-                                       tracking.max_drift_mm_per_frame)
-            s_hat.append(a)
-            prior_info.append(0.0 if not np.isfinite(var_ex) else 1.0 / var_ex)
-            prior_off.append(0.0 if not np.isfinite(a_ex) else a_ex - a)
-        order = np.argsort(s_hat)
-        s_hat = np.clip(np.array(s_hat)[order], cs.search_range.lo_mm, cs.search_range.hi_mm)
+        placed = [_span_position(frames, choice, span, fd.index, tracking, deadline)
+                  for span in choice.spans]
+        s_hat, prior_info, prior_off = (np.array(v) for v in zip(*placed, strict=True))
+        order = np.argsort(s_hat, kind="stable")  # the one order of the frame's forces
+        s_hat = np.clip(s_hat[order], cs.search_range.lo_mm, cs.search_range.hi_mm)
+        grid = fd.grid
+        earlier = [{frames[n].index: float(grid[idx]) for n, idx in choice.spans[k]
+                    if n < target} for k in order]
+        deadline.check()
         pol = fd.polished(choice.support)
-        fit = fit_support(model, s_hat, cs.friction, cs.sliding, 25, pol.lin, intervals=False)
-        sigma2 = fit.interval_inputs[3]
-        prior = (np.array(prior_info)[order] * sigma2, np.array(prior_off)[order])
+        fit = fit_support(model, s_hat, cs.friction, cs.sliding,
+                          fd.problem.relinearize_iterations, pol.lin, intervals=False)
+        prior = (prior_info[order] * fit.interval_inputs.sigma2_mm2, prior_off[order])
         result = result_from_fit(fit, model, "sequence", t0, cs, shift_prior=prior)
         result.constraint_violation = cs.violations(fit.s_mm, fit.forces_mN, fit.tangents)
     result.method = "sequence"
@@ -329,7 +390,9 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
     result.point_noise_mm = point_noise_mm(model)
     result.point_order, result.point_order_source = fd.oriented.point_order, \
         fd.oriented.source
-    return result
+    if len(result.forces) != len(earlier):
+        raise RuntimeError(f"{len(result.forces)} forces fitted for {len(earlier)} contacts")
+    return FrameAnswer(result, earlier)
 
 
 def _span_support(choice: WindowChoice, n: int) -> tuple[int, ...]:

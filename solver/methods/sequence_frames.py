@@ -10,9 +10,12 @@ units of the frame's noise variance:
 
 (the larger of the model-free noise and the residual variance of the largest model, as
 the single-frame count rule takes it, so that model misfit does not become forces).
-Costs of three forces are computed for a given pair only (:meth:`FrameData.third_costs`).
-Polished supports and their fits are cached per frame, since overlapping windows ask
-for the same ones.
+Costs of three forces are computed for a given pair only (:meth:`FrameData.third_costs`),
+from the frame's grid system, which is kept only when three forces may be pooled.
+Polished supports and their fits are cached per frame and per support, since
+overlapping windows ask for the same ones. A frame's data is a function of the frame,
+its settings and the grid alone: a recording's frames may be prepared and solved in
+any order (and a long recording in chunks) with the same answers.
 """
 
 from __future__ import annotations
@@ -36,10 +39,35 @@ from rodforce.solver.search.bounds import enumerate_unconstrained
 from rodforce.solver.search.polish import Polished, polish
 from rodforce.solver.uncertainty.intervals import correlation_factor
 
-__all__ = ["REUSE_CELLS", "TANGENTIAL_PRIOR_MN", "FrameData", "prepare_frame",
-           "prior_system"]
+__all__ = ["TANGENTIAL_PRIOR_MN", "FrameData", "PolishCache", "frame_state_bytes",
+           "prepare_frame", "prior_system"]
 
-REUSE_CELLS = 2
+
+class PolishCache:
+    """A frame's polished supports (:func:`rodforce.solver.search.polish.polish`) and
+    their position information, keyed by the exact support (grid indices): a support
+    is polished once however many windows ask for it, and the answer never depends on
+    which window asked first."""
+
+    def __init__(self, model: RodModel, grid: np.ndarray, cs: ConstraintSet) -> None:
+        self.model, self.grid, self.cs = model, grid, cs
+        self.step_mm = float(np.median(np.diff(grid))) if len(grid) > 1 else 1.0
+        self._fits: dict[tuple[int, ...], Polished] = {}
+        self._info: dict[tuple[int, ...], np.ndarray] = {}
+
+    def get(self, support: tuple[int, ...]) -> Polished:
+        key = tuple(int(i) for i in support)
+        pol = self._fits.get(key)
+        if pol is None:
+            pol = self._fits[key] = polish(self.model, self.grid[list(key)], self.cs,
+                                           step_mm=self.step_mm)
+        return pol
+
+    def info(self, support: tuple[int, ...]) -> np.ndarray | None:
+        return self._info.get(tuple(int(i) for i in support))
+
+    def set_info(self, support: tuple[int, ...], info: np.ndarray) -> None:
+        self._info[tuple(int(i) for i in support)] = info
 
 
 @dataclass
@@ -59,7 +87,8 @@ class FrameData:
         Input warnings of this frame.
     cs : ConstraintSet
     gs : PriorSystem
-        Reduced system on the common grid, with the tangential prior.
+        Reduced system on the common grid, with the tangential prior (``H`` and ``g``
+        only when three forces may be pooled: they are (M·d)² numbers).
     s2_mm2 : float
         σ_f² (mm²) the costs are divided by.
     costs : {0: float array (), 1: (M,), 2: (M, M)}
@@ -69,6 +98,10 @@ class FrameData:
         The single-frame count penalty on this grid (σ² units).
     prep_ms : float
         Time spent preparing it (ms).
+    fits : PolishCache
+        Its polished supports.
+    own_s_mm : (K,) float array
+        Its own best support of up to two forces, polished (mm).
     """
 
     index: int
@@ -82,9 +115,8 @@ class FrameData:
     costs: dict[int, np.ndarray]
     tau: float
     prep_ms: float
-    own_s_mm: np.ndarray | None = None  # its own best support, polished (mm): a warm start
-    _fits: dict = field(default_factory=dict, repr=False)
-    _info: dict = field(default_factory=dict, repr=False)
+    fits: PolishCache = field(repr=False)
+    own_s_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def grid(self) -> np.ndarray:
@@ -97,7 +129,7 @@ class FrameData:
     def third_costs(self, i: int, j: int) -> np.ndarray:
         """``c_f({i, j, k})`` for every candidate k (M,); ``inf`` where k is closer than
         the spacing to i or j or outside the frame's search range."""
-        gs, d = self.gs, self.gs.dim
+        gs, d = self._system(), self.gs.dim
         M = len(gs.s_mm)
         k = np.arange(M)
         ok = self._allowed() & (np.abs(gs.s_mm - gs.s_mm[i]) >= self._gap()) & \
@@ -123,7 +155,7 @@ class FrameData:
         """``c_f({i, j, k})`` for every pair (i, j), i < j, with the force at candidate k
         fixed (M, M); ``inf`` where the spacing (to k too) or the range forbids it. The
         pair enumeration on the system with k's block eliminated (Schur complement)."""
-        gs, d = self.gs, self.gs.dim
+        gs, d = self._system(), self.gs.dim
         grid = gs.s_mm
         blk = np.arange(k * d, (k + 1) * d)
         Hk = gs.H[:, blk]
@@ -152,36 +184,29 @@ class FrameData:
         rng = self.cs.search_range
         return (s >= rng.lo_mm - 1e-9) & (s <= rng.hi_mm + 1e-9)
 
+    def _system(self) -> PriorSystem:
+        if self.gs.H is None:
+            raise RuntimeError("three-force costs asked of a frame prepared for at most "
+                               "two pooled forces")
+        return self.gs
+
     def polished(self, support: tuple[int, ...]) -> Polished:
-        """The support (grid indices) polished off the grid; cached. A support within
-        :data:`REUSE_CELLS` grid cells of one polished already, force by force, reuses it:
-        both polish to the same local optimum, and overlapping windows' paths differ by
-        a cell or two."""
-        for key in self._fits:
-            if len(key) == len(support) and (not support or max(
-                    abs(a - b) for a, b in zip(key, support, strict=True)) <= REUSE_CELLS):
-                return self._fits[key]
-        step = float(np.median(np.diff(self.grid))) if len(self.grid) > 1 else 1.0
-        pol = polish(self.model, self.grid[list(support)], self.cs, step_mm=step)
-        self.remember(support, pol)
-        return pol
+        """The support (grid indices) polished off the grid; cached per support."""
+        return self.fits.get(support)
 
-    def remember(self, support: tuple[int, ...], pol: Polished) -> None:
-        self._fits[tuple(int(i) for i in support)] = pol
-
-    def shift_information(self, pol: Polished) -> np.ndarray:
-        """Fisher information (1/mm²) of each polished position in this frame, the
-        forces' normal parts and the other positions profiled out:
+    def shift_information(self, support: tuple[int, ...]) -> np.ndarray:
+        """Fisher information (1/mm²) of each polished position of ``support`` in this
+        frame, the forces' normal parts and the other positions profiled out:
         ``1 / (c σ_f² [(XᵀX)⁻¹]_kk)`` with ``X = [A N, ∂p/∂s]`` at the polished fit and
         c the correlation factor of its residual
         (:func:`rodforce.solver.uncertainty.intervals.correlation_factor`)."""
-        K = len(pol.s_mm)
-        if K == 0 or pol.Ar is None:
-            return np.zeros(K)
-        key = id(pol)
-        if key not in self._info:
-            self._info[key] = (pol, self._shift_information(pol))  # pol kept: ids stay
-        return self._info[key][1]
+        info = self.fits.info(support)
+        if info is None:
+            pol = self.polished(support)
+            info = np.zeros(len(pol.s_mm)) if len(pol.s_mm) == 0 or pol.Ar is None \
+                else self._shift_information(pol)
+            self.fits.set_info(support, info)
+        return info
 
     def _shift_information(self, pol: Polished) -> np.ndarray:
         K = len(pol.s_mm)
@@ -227,8 +252,8 @@ class PriorSystem:
 
     s_mm: np.ndarray
     dim: int
-    H: np.ndarray
-    g: np.ndarray
+    H: np.ndarray | None
+    g: np.ndarray | None
     yy: float
 
 
@@ -290,17 +315,27 @@ def _own_support(c: dict, yy_cost: float, s2: float, tau: float) -> tuple[int, .
     return min(options, key=lambda o: o[1] / s2 + tau * len(o[0]))[0]
 
 
+def frame_state_bytes(n_candidates: int, dim: int, three_forces: bool) -> int:
+    """What one prepared frame holds that grows with the grid (bytes): the pair costs
+    (M²) and, when three forces may be pooled, the grid system (M·d)² and its right
+    side; 8-byte numbers."""
+    md = n_candidates * dim
+    return 8 * (n_candidates**2 + (md * md + md if three_forces else 0))
+
+
 def prepare_frame(index: int, problem: Problem, grid: np.ndarray,
-                  warm_s_mm: np.ndarray | None = None) -> FrameData:
+                  three_forces: bool = True) -> FrameData:
     """Check, orient and reduce one frame on the common ``grid`` (M,) mm.
 
     The costs are taken on the shape fitted by the frame's own best support of up to
     two forces, polished and re-linearized (as ``global`` polishes before it counts):
     on the first linearization, the misfit a strong force's linearization leaves (tens
     of σ² on a large bend) is consistent from frame to frame, and the window would
-    pool it into a spurious force. ``warm_s_mm``, the previous frame's support
-    (:attr:`FrameData.own_s_mm`), is polished first (a warm start: one grid system
-    instead of two while the count stays).
+    pool it into a spurious force. ``three_forces`` False drops the grid system once
+    the costs are taken (the window search then pools at most two forces).
+
+    The result depends on the frame, its settings and ``grid`` only (no state carried
+    from other frames), so that every order of preparing a recording's frames agrees.
 
     Raises :class:`rodforce.errors.InputError` on bad input, as a single frame would.
     """
@@ -315,32 +350,19 @@ def prepare_frame(index: int, problem: Problem, grid: np.ndarray,
     d = model.dim
     rows = model.n * d - model.n_anchor_params
     s2_0 = max(point_noise_mm(model) ** 2, SIGMA_FLOOR_MM**2)
-    fd = FrameData(index, problem, model, o, notes, cs, None, s2_0, {}, 0.0, 0.0)
-    lin, size, warm_pol = None, None, None
-    if warm_s_mm is not None and len(warm_s_mm):
-        lo, hi = cs.search_range.lo_mm, cs.search_range.hi_mm
-        warm = np.clip(np.sort(np.asarray(warm_s_mm, float)), lo, hi)
-        if len(warm) < 2 or np.min(np.diff(warm)) >= cs.spacing.min_spacing_mm - 1e-9:
-            step = float(np.median(np.diff(grid))) if len(grid) > 1 else 1.0
-            pol = polish(model, warm, cs, step_mm=step)
-            lin, size, fd.own_s_mm = pol.lin, len(warm), pol.s_mm
-            warm_pol = pol
-    ns, c, gs = _grid_costs(model, grid, cs, lin)
-    fd.gs = ns
+    fits = PolishCache(model, grid, cs)
+    ns, c, gs = _grid_costs(model, grid, cs)
     tau = grid_count_tau(gs, cs)
     support = _own_support(c, ns.yy, s2_0, tau)
-    if warm_pol is not None:
-        fd.remember(tuple(int(i) for i in np.searchsorted(grid, warm_pol.s_mm).clip(
-            0, len(grid) - 1)), warm_pol)
-    if support and len(support) != size:
-        pol = fd.polished(support)
+    own = np.zeros(0)
+    if support:
+        pol = fits.get(support)
         ns, c, gs = _grid_costs(model, grid, cs, pol.lin)
-        fd.own_s_mm = pol.s_mm
-    elif not support:
-        fd.own_s_mm = np.zeros(0)
+        own = pol.s_mm
     best_pair = float(np.min(c[2])) if np.isfinite(c[2]).any() else float(np.min(c[1]))
     s2 = max(s2_0, best_pair / max(rows - 2 * (d + 1), 1))
-    fd.gs, fd.s2_mm2, fd.tau = ns, s2, tau
-    fd.costs = {0: np.array(ns.yy / s2), 1: c[1] / s2, 2: c[2] / s2}
-    fd.prep_ms = (time.perf_counter() - t0) * 1e3
-    return fd
+    if not three_forces:
+        ns = PriorSystem(ns.s_mm, d, None, None, ns.yy)
+    costs = {0: np.array(ns.yy / s2), 1: c[1] / s2, 2: c[2] / s2}
+    return FrameData(index, problem, model, o, notes, cs, ns, s2, costs, tau,
+                     (time.perf_counter() - t0) * 1e3, fits, own)

@@ -11,6 +11,7 @@ track starts a new one; a track unseen for longer than the memory ends.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,19 +31,35 @@ MEMORY_FRAMES = 3
 
 @dataclass
 class Track:
-    """One contact over the frames it was seen in (indices into the sequence)."""
+    """One contact over the frames it was seen in (indices into the sequence): a summary
+    of constant size, whatever the number of frames."""
 
     track_id: int
-    frames: list[int] = field(default_factory=list)
-    s_mm: list[float] = field(default_factory=list)
-    side: list[float] = field(default_factory=list)  # 2D: sign of the normal part
-    magnitude_mN: list[float] = field(default_factory=list)
-    # where the estimator placed it in the frames up to its last one (frame -> s_mm)
+    first_frame: int = -1
+    last_frame: int = -1
+    frames_seen: int = 0
+    s_mm_first: float = math.nan
+    s_mm_last: float = math.nan
+    side_last: float = 0.0  # 2D: sign of the normal part
+    magnitude_sum_mN: float = 0.0
+    max_magnitude_mN: float = 0.0
+    # where the estimator placed it in the frames up to its last one (frame -> s_mm);
+    # emptied when the track ends
     path: dict[int, float] = field(default_factory=dict)
 
     @property
-    def last_frame(self) -> int:
-        return self.frames[-1]
+    def mean_magnitude_mN(self) -> float:
+        return self.magnitude_sum_mN / max(self.frames_seen, 1)
+
+    def add(self, frame: int, s_mm: float, side: float, magnitude_mN: float,
+            earlier: dict[int, float] | None) -> None:
+        if self.frames_seen == 0:
+            self.first_frame, self.s_mm_first = frame, s_mm
+        self.last_frame, self.s_mm_last, self.side_last = frame, s_mm, side
+        self.frames_seen += 1
+        self.magnitude_sum_mN += magnitude_mN
+        self.max_magnitude_mN = max(self.max_magnitude_mN, magnitude_mN)
+        self.path = {**(earlier or {}), frame: s_mm}
 
 
 class TrackLinker:
@@ -52,11 +69,17 @@ class TrackLinker:
     ----------
     max_drift_mm_per_frame : float
         How far (mm) a contact may move along the wire between consecutive frames.
+
+    Attributes
+    ----------
+    tracks : list of Track
+        Every track so far, in id order (ended ones keep their summary only).
     """
 
     def __init__(self, max_drift_mm_per_frame: float) -> None:
         self.drift = float(max_drift_mm_per_frame)
         self.tracks: list[Track] = []
+        self._live: dict[int, Track] = {}  # the tracks a new frame may continue
         self._next = 1
 
     def link(self, frame: int, s_mm: np.ndarray, side: np.ndarray,
@@ -72,16 +95,16 @@ class TrackLinker:
         both windows saw the same frames.
         """
         s_mm = np.asarray(s_mm, dtype=float)
-        live = [t for t in self.tracks if frame - t.last_frame <= MEMORY_FRAMES
-                and t.last_frame < frame]
+        self._prune(frame)
+        live = [t for t in self._live.values() if t.last_frame < frame]
         ids = [0] * len(s_mm)
         earlier = earlier or [None] * len(s_mm)
         if live and len(s_mm):
             cost = np.full((len(s_mm), len(live)), np.inf)
             for j, t in enumerate(live):
                 gate = self.drift * (frame - t.last_frame) + GATE_SLACK_MM
-                dist = np.abs(s_mm - t.s_mm[-1])
-                same_side = (side * t.side[-1]) >= 0
+                dist = np.abs(s_mm - t.s_mm_last)
+                same_side = (side * t.side_last) >= 0
                 ok = (dist <= gate) & same_side
                 for k, e in enumerate(earlier):
                     shared = sorted(set(e or {}) & set(t.path))
@@ -100,14 +123,14 @@ class TrackLinker:
                 track = Track(self._next)
                 self._next += 1
                 self.tracks.append(track)
+                self._live[track.track_id] = track
                 ids[k] = track.track_id
-            track = self._by_id(ids[k])
-            track.frames.append(frame)
-            track.s_mm.append(float(s_mm[k]))
-            track.side.append(float(side[k]))
-            track.magnitude_mN.append(float(magnitude_mN[k]))
-            track.path = {**(earlier[k] or {}), frame: float(s_mm[k])}
+            self._live[ids[k]].add(frame, float(s_mm[k]), float(side[k]),
+                                   float(magnitude_mN[k]), earlier[k])
         return ids
 
-    def _by_id(self, track_id: int) -> Track:
-        return next(t for t in self.tracks if t.track_id == track_id)
+    def _prune(self, frame: int) -> None:
+        """End the tracks unseen for more than :data:`MEMORY_FRAMES` frames."""
+        for tid in [tid for tid, t in self._live.items()
+                    if frame - t.last_frame > MEMORY_FRAMES]:
+            self._live.pop(tid).path = {}

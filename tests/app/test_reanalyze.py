@@ -129,15 +129,6 @@ def test_the_input_kinds_and_their_errors(tmp_path):
     assert ra.load_input(_write(tmp_path / "l.json", "[1, 2]")).problems[0]["field"] == "file"
 
 
-def test_chunk_plan():
-    assert ra.plan_chunks(100, 8, 2000, 32) == [(0, 0, 100, 100)]
-    assert ra.plan_chunks(100, 8, 0, 32) == [(0, 0, 100, 100)]
-    plan = ra.plan_chunks(5000, 8, 2000, 32)
-    assert plan == [(0, 0, 1666, 1674), (1634, 1666, 3333, 3341), (3301, 3333, 5000, 5000)]
-    # the context before a chunk is at least the window
-    assert ra.plan_chunks(10, 8, 4, 2)[1] == (0, 3, 6, 10)
-
-
 def _reply_frames() -> list[dict]:
     force = {"s_mm": 10.0, "position_mm": [1.0, 2.0], "force_mN": [3.0, 4.0],
              "magnitude_mN": 5.0, "normal_mN": 5.0, "tangential_mN": 0.0, "ci95_mN": 1.0,

@@ -9,11 +9,7 @@ from rodforce.errors import InputError
 from rodforce.solver.evaluation.sequences import make_sequences
 from rodforce.solver.methods.estimate import estimate
 from rodforce.solver.methods.sequence import Tracking
-from rodforce.solver.methods.sequence_runs import (
-    SequenceSession,
-    estimate_sequence,
-    solve_sequence,
-)
+from rodforce.solver.methods.sequence_runner import SequenceRunner
 from rodforce.solver.methods.tracks import TrackLinker
 from tests.helpers import problem_of_request
 
@@ -30,9 +26,16 @@ def held():
     return seq, _problems(seq)
 
 
+def _solve(problems, tracking, **kw):
+    """``(results or exceptions, linker)`` of a recording."""
+    runner = SequenceRunner(tracking)
+    outs = runner.solve(problems, **kw)
+    return [o.result if o.error is None else o.error for o in outs], runner.linker
+
+
 @pytest.fixture(scope="module")
 def held_results(held):
-    return solve_sequence(held[1], Tracking(window_frames=8))
+    return _solve(held[1], Tracking(window_frames=8))
 
 
 def test_pooled_sequence_finds_every_contact_and_keeps_its_id(held, held_results):
@@ -67,25 +70,27 @@ def test_pooling_narrows_the_position_intervals(held, held_results):
 
 def test_causal_frames_do_not_depend_on_later_frames(held):
     _, problems = held
-    full, _ = estimate_sequence(problems, Tracking(window_frames=4, causal=True))
-    part, _ = estimate_sequence(problems[:5], Tracking(window_frames=4, causal=True))
+    full, _ = _solve(problems, Tracking(window_frames=4, causal=True))
+    part, _ = _solve(problems[:5], Tracking(window_frames=4, causal=True))
     for a, b in zip(full[:5], part, strict=True):
         assert a.to_dict()["forces"] == b.to_dict()["forces"]
 
 
 def test_the_stream_session_is_the_causal_sequence(held):
     _, problems = held
-    seq_res, _ = estimate_sequence(problems[:4], Tracking(window_frames=3, causal=True))
-    session = SequenceSession(Tracking(window_frames=3, causal=True))
+    seq_res, _ = _solve(problems[:4], Tracking(window_frames=3, causal=True))
+    runner = SequenceRunner(Tracking(window_frames=3, causal=True))
     for i, p in enumerate(problems[:4]):
-        assert session.push(i, p).to_dict()["forces"] == seq_res[i].to_dict()["forces"]
+        out = runner.push(p)
+        assert out.index == i
+        assert out.result.to_dict()["forces"] == seq_res[i].to_dict()["forces"]
 
 
 def test_a_bad_frame_is_its_own_entry_and_the_rest_are_pooled(held):
     seq, problems = held
     items = list(problems[:5])
     items[2] = InputError("centerline.points", "broken")
-    results, _ = estimate_sequence(items, Tracking(window_frames=4))
+    results, _ = _solve(items, Tracking(window_frames=4))
     assert results[2] is items[2]
     assert all(len(r.forces) == len(seq.frames[i].true_s_mm)
                for i, r in enumerate(results) if i != 2)
@@ -94,7 +99,7 @@ def test_a_bad_frame_is_its_own_entry_and_the_rest_are_pooled(held):
 def test_other_methods_solve_each_frame_alone_and_say_so(held):
     seq, _ = held
     problems = _problems(seq, method="convex")[:2]
-    results, _ = estimate_sequence(problems, Tracking())
+    results, _ = _solve(problems, Tracking())
     assert all(r.method == "convex" for r in results)
     assert any("solves each frame alone" in w for w in results[0].warnings)
     assert all(f.track_id is not None for f in results[1].forces)
@@ -112,7 +117,7 @@ def test_tracking_settings_are_checked(field, value):
 @pytest.mark.parametrize("scenario", ["appearing", "tip_liftoff"])
 def test_contacts_appear_and_vanish_when_the_data_say_so(scenario):
     seq = make_sequences(5, 1, scenario, n_frames=12)[0]
-    results, _ = solve_sequence(_problems(seq, 3), Tracking())
+    results, _ = _solve(_problems(seq, 3), Tracking())
     true = np.array([len(f.true_s_mm) for f in seq.frames])
     got = np.array([len(r.forces) for r in results])
     assert np.mean(got == true) >= 10 / 12, (true, got)
