@@ -2,13 +2,15 @@
 
 Paths of the repository, a ready app for the service tests, the Docker image's
 instructions read from ``docker/Dockerfile``, a free port and a real server process on
-it, loading a benchmark script,
-and the pooled accuracy of a method on simulated frames.
+it, loading a benchmark script, the pooled accuracy of a method on simulated frames, and
+the inputs several test modules build on: a J-tipped wire's frame and a sequence reply
+(tests import them from here, never from another test module).
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
 import shlex
 import socket
@@ -195,3 +197,50 @@ def without_timing(obj):
     if isinstance(obj, list):
         return [without_timing(v) for v in obj]
     return obj
+
+
+# -- inputs shared by several test modules ------------------------------------------------
+@functools.cache
+def jtip_frame(radius_mm: float, force_mN: float = 10.0, s_force_mm: float = 60.0
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """A 200 mm guidewire (EI 600 N·mm²) whose tip is a 180° J of ``radius_mm`` at rest,
+    pushed by one contact force: (points, rest points), tip to base, mm (532 points)."""
+    from rodforce.solver.simulate.rod import PointLoad, Rod, simulate
+
+    arc = np.pi * radius_mm
+    rod = Rod(length_mm=200.0, bending_stiffness_Nmm2=600.0, dim=2,
+              rest_curvature_per_mm=[(0.0, 1 / radius_mm), (arc, 1 / radius_mm),
+                                     (arc + 1.0, 0.0), (200.0, 0.0)])
+    sim = simulate(rod, [PointLoad(s_force_mm, "contact", normal_mN=force_mN,
+                                   tangential_mN=0.1 * force_mN)])
+    rest = simulate(rod, [])
+    assert sim.converged and rest.converged
+    return sim.points_mm, rest.points_mm
+
+
+def sequence_force(track_id: int, s: float, mag: float, ranges: bool = True) -> dict:
+    """One force of a sequence reply: track ``track_id`` at ``s`` (mm) of ``mag`` (mN),
+    with its 95 % intervals unless ``ranges`` is false (a known-position method's)."""
+    return {"track_id": track_id, "s_mm": s, "magnitude_mN": mag, "ci95_mN": 5.0,
+            "ci95_range_mN": [mag - 4.0, mag + 6.0] if ranges else None,
+            "s_ci95_range_mm": [s - 1.0, s + 1.5] if ranges else None,
+            "position_mm": [0.0, 0.0], "force_mN": [0.0, mag]}
+
+
+def sequence_reply() -> dict:
+    """A sequence reply (``/v1/estimate/sequence``): two tracks over 6 frames, track 2
+    absent in frame 2, frame 3 not solved; track 1 from a known-position method in the
+    last frame (no intervals)."""
+    frames = []
+    for i in range(6):
+        base = {"index": i, "id": f"f{i}", "t_s": i / 15}
+        if i == 3:
+            frames.append({**base, "error": {"error": "invalid_request", "message": "x",
+                                             "errors": [], "request_id": None}})
+            continue
+        forces = [sequence_force(1, 40.0 + 0.2 * i, 50.0 + i, ranges=i != 5)]
+        if i != 2:
+            forces.append(sequence_force(2, 110.0 - 0.3 * i, 90.0 + 2 * i))
+        frames.append({**base, "forces": forces, "solver": {"method": "sequence"}})
+    tracks = [{"track_id": t} for t in (1, 2)]
+    return {"frames": frames, "tracks": tracks, "succeeded": 5, "failed": 1, "time_ms": 1.0}

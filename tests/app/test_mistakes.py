@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 
 from rodforce.app.cli import main as cli
-from tests.helpers import EXAMPLES
-from tests.solver.test_input_checks import jtip_frame
+from tests.helpers import EXAMPLES, jtip_frame
 
 KNOWN = json.loads((EXAMPLES / "frame_known.json").read_text())
 UNKNOWN = json.loads((EXAMPLES / "frame_unknown.json").read_text())

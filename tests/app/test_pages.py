@@ -359,9 +359,9 @@ console.log(JSON.stringify({a, b, lab}));""")
 def test_logic_track_series_matches_the_plot_modules():
     """The viewer's time plot and ``rodforce plot``'s sequence figure draw the same series."""
     from rodforce.app.plot import track_series
-    from tests.app.test_plot import _sequence_reply
+    from tests.helpers import sequence_reply
 
-    reply = _sequence_reply()
+    reply = sequence_reply()
     got = run_logic(f"const r = {json.dumps(reply)};\n"
                     "const s = L.trackSeries(r);\n"
                     "const live = {frames: r.frames.map((f, i) => (i === 1 ? null : f))};\n"

@@ -12,6 +12,7 @@ from rodforce.app.cli import main as cli_main
 from rodforce.app.plot import plot_frame
 from rodforce.solver.evaluation.runs import problem_from_case
 from rodforce.solver.methods.estimate import estimate
+from tests.helpers import sequence_reply
 
 RED = np.array([0.839, 0.153, 0.157])  # tab:red, the estimated forces
 
@@ -71,18 +72,19 @@ def test_cli_plot_writes_png(cases, tmp_path, capsys):
 def test_estimated_positions_show_their_interval(cases):
     """A search method's force is labelled with its position interval, and the stretch
     of the shape inside it is the one drawn as a band (ends at lo and hi)."""
-    from rodforce.app.plot import _interval_segments, _label
+    from rodforce.app.plot.common import force_label
+    from rodforce.app.plot.view import interval_segments
 
     case = cases(5, 1, "planar")[0]
     pts = case.noisy_points(0.1, np.random.default_rng(5))
     result = estimate(problem_from_case(case, pts, method="global"))
     assert result.forces
-    segments = _interval_segments(result, result.fitted_points_mm)
+    segments = interval_segments(result, result.fitted_points_mm)
     assert len(segments) == len(result.forces)
     s = np.asarray(result.s_nodes_mm)
     for force, seg in zip(result.forces, segments, strict=True):
         lo, hi = force.s_ci95_range_mm
-        assert f"(95 %: {lo:.1f}–{hi:.1f})" in _label(force, 0)
+        assert f"(95 %: {lo:.1f}–{hi:.1f})" in force_label(force, 0)
         ends = [np.interp(v, s, result.fitted_points_mm[:, 0]) for v in (lo, hi)]
         assert np.allclose(seg[[0, -1], 0], ends)
         length = np.sum(np.linalg.norm(np.diff(seg, axis=0), axis=1))
@@ -90,31 +92,6 @@ def test_estimated_positions_show_their_interval(cases):
 
 
 # -- sequences ----------------------------------------------------------------------------
-def _force(track_id: int, s: float, mag: float, ranges: bool = True) -> dict:
-    return {"track_id": track_id, "s_mm": s, "magnitude_mN": mag, "ci95_mN": 5.0,
-            "ci95_range_mN": [mag - 4.0, mag + 6.0] if ranges else None,
-            "s_ci95_range_mm": [s - 1.0, s + 1.5] if ranges else None,
-            "position_mm": [0.0, 0.0], "force_mN": [0.0, mag]}
-
-
-def _sequence_reply() -> dict:
-    """Two tracks over 6 frames: track 2 absent in frame 2, frame 3 not solved; track 1
-    from a known-position method in the last frame (no intervals)."""
-    frames = []
-    for i in range(6):
-        base = {"index": i, "id": f"f{i}", "t_s": i / 15}
-        if i == 3:
-            frames.append({**base, "error": {"error": "invalid_request", "message": "x",
-                                             "errors": [], "request_id": None}})
-            continue
-        forces = [_force(1, 40.0 + 0.2 * i, 50.0 + i, ranges=i != 5)]
-        if i != 2:
-            forces.append(_force(2, 110.0 - 0.3 * i, 90.0 + 2 * i))
-        frames.append({**base, "forces": forces, "solver": {"method": "sequence"}})
-    tracks = [{"track_id": t} for t in (1, 2)]
-    return {"frames": frames, "tracks": tracks, "succeeded": 5, "failed": 1, "time_ms": 1.0}
-
-
 def test_sequence_figure_draws_one_line_per_track_with_bands():
     import matplotlib.pyplot as plt
     from matplotlib.collections import PolyCollection
@@ -122,7 +99,7 @@ def test_sequence_figure_draws_one_line_per_track_with_bands():
 
     from rodforce.app.plot import OKABE_ITO, sequence_figure, track_color
 
-    fig = sequence_figure(_sequence_reply())
+    fig = sequence_figure(sequence_reply())
     try:
         ax_f, ax_s = fig.axes[:2]
         for ax in (ax_f, ax_s):
@@ -154,7 +131,7 @@ def test_sequence_figure_draws_one_line_per_track_with_bands():
         plt.close(fig)
 
     # without t_s the x axis is the frame index
-    reply = _sequence_reply()
+    reply = sequence_reply()
     for f in reply["frames"]:
         f["t_s"] = None
     fig = sequence_figure(reply)
@@ -175,7 +152,7 @@ def test_track_colours_are_stable_and_colour_blind_safe():
 
 def test_cli_plot_of_a_sequence_reply_and_request(tmp_path, capsys):
     reply_file, out = tmp_path / "reply.json", tmp_path / "reply.png"
-    reply_file.write_text(json.dumps(_sequence_reply()))
+    reply_file.write_text(json.dumps(sequence_reply()))
     assert cli_main(["plot", str(reply_file), "-o", str(out)]) == 0
     assert str(out) in capsys.readouterr().out
     img = mpimg.imread(out)
@@ -308,11 +285,11 @@ def test_frame_axes_are_named_in_the_input_frame(cases, family, frame, names):
 
 
 def test_3d_views_are_coordinate_planes_closest_to_the_wire():
-    from rodforce.app.plot import _projections
+    from rodforce.app.plot.common import projections
 
     s = np.linspace(0, 1, 50)
     pts = np.stack([100 * s, 3 * s**2, 40 * s**2], 1)  # nearly in the x-z plane
-    (p1, x1, y1, v1), (p2, x2, y2, v2) = _projections(pts, "LPS")
+    (p1, x1, y1, v1), (p2, x2, y2, v2) = projections(pts, "LPS")
     assert np.array_equal(p1, np.eye(3)[:, [0, 2]]) and np.array_equal(p2, np.eye(3)[:, [0, 1]])
     assert (x1, y1) == ("L: x, to the patient's left (mm)", "S: z, superior (mm)")
     assert v1 == "frontal view (along P)" and v2 == "axial view (along S)"

@@ -3,8 +3,6 @@ speak on coordinates in the wrong unit (rodforce.solver.methods.input_checks).""
 
 from __future__ import annotations
 
-from functools import cache
-
 import numpy as np
 import pytest
 
@@ -20,25 +18,9 @@ from rodforce.solver.methods.input_checks import (
 )
 from rodforce.solver.model.preprocess import prepare
 from rodforce.solver.problem import Smoothing
-from rodforce.solver.simulate.rod import PointLoad, Rod, simulate
+from tests.helpers import jtip_frame
 
 UNITS = "centerline.units"
-
-
-@cache
-def jtip_frame(radius_mm: float, force_mN: float = 10.0, s_force_mm: float = 60.0
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """A 200 mm guidewire (EI 600 N·mm²) whose tip is a 180° J of ``radius_mm`` at rest,
-    pushed by one contact force: (points, rest points), tip to base, mm (532 points)."""
-    arc = np.pi * radius_mm
-    rod = Rod(length_mm=200.0, bending_stiffness_Nmm2=600.0, dim=2,
-              rest_curvature_per_mm=[(0.0, 1 / radius_mm), (arc, 1 / radius_mm),
-                                     (arc + 1.0, 0.0), (200.0, 0.0)])
-    sim = simulate(rod, [PointLoad(s_force_mm, "contact", normal_mN=force_mN,
-                                   tangential_mN=0.1 * force_mN)])
-    rest = simulate(rod, [])
-    assert sim.converged and rest.converged
-    return sim.points_mm, rest.points_mm
 
 
 def _units_notes(points: np.ndarray, smoothing: Smoothing | None = None) -> list[str]:
