@@ -140,7 +140,8 @@ def family_seed(seed: int, family: str) -> int:
     return (seed + zlib.crc32(family.encode())) % 2**32
 
 
-def _noise_rng(seed: int, family: str, tier: Tier, index: int) -> np.random.Generator:
+def noise_rng(seed: int, family: str, tier: Tier, index: int) -> np.random.Generator:
+    """The noise generator of frame ``index`` of ``family`` in ``tier``."""
     # Keyed by (family, tier, frame), not by run order: the noisy view of a frame is the
     # same whatever subset of families, tiers or methods is run.
     return np.random.default_rng([seed, zlib.crc32(family.encode()),
@@ -188,7 +189,7 @@ def run(
                     truncated = True
                     continue
                 case = cases[fam][i]
-                pts = tier.points(case, _noise_rng(seed, fam, tier, i))
+                pts = tier.points(case, noise_rng(seed, fam, tier, i))
                 for m in methods:
                     cell = results[(fam, tier.label)][m]
                     try:

@@ -34,7 +34,7 @@ from scipy.stats import chi2  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from accuracy import Tier, _noise_rng, family_seed  # noqa: E402
+from accuracy import Tier, family_seed, noise_rng  # noqa: E402
 
 from rodforce.solver.evaluation.runs import problem_from_case, run_case  # noqa: E402
 from rodforce.solver.evaluation.scoring import Summary  # noqa: E402
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         cases = make_cases(family_seed(args.seed, fam), args.frames, family=fam)
         own, told = Summary(), Summary()
         for i, case in enumerate(cases):
-            pts = tier.points(case, _noise_rng(args.seed, fam, tier, i))
+            pts = tier.points(case, noise_rng(args.seed, fam, tier, i))
             K = len(case.true_s_mm)
             _, score = run_case(case, pts, method=args.method)
             _, forced = run_case(case, pts, method=args.method, min_forces=K, max_forces=K)

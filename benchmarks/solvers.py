@@ -22,9 +22,9 @@ path fills the pattern's values exactly as ``relaxation._solve_direct`` does):
 
 - (a) the group-sparse relaxation of :mod:`rodforce.solver.search.relaxation` per benchmark frame:
 the
-  SOCP (direct Clarabel matrices of ``_pattern``, as the default ``convex`` path, and the
-  CVXPY problem of ``_compile`` for every SOC solver), and the penalized QP the QP-only
-  solvers get, at the α that makes it equivalent (α = ρ / λ, λ the SOC multiplier of the
+  SOCP (direct Clarabel matrices of ``clarabel_pattern``, as the default ``convex`` path,
+  and the CVXPY problem of ``compile_cvxpy`` for every SOC solver), and the penalized QP the
+  QP-only solvers get, at the α that makes it equivalent (α = ρ / λ, λ the SOC multiplier of the
   reference), through CVXPY and, as the matrices CVXPY hands to QP solvers, qpsolvers;
 - (b) the tiny friction QPs of ``known`` and ``global``: recorded as
   :func:`rodforce.solver.fit.small_qp.solve_small_qp` hands them to qpsolvers (Jacobi-scaled),
@@ -386,12 +386,12 @@ def relaxation_problem(frame: Frame) -> Relax:
     Rp, cpad = np.zeros((r, M * d)), np.zeros(r)
     Rp[:rank], cpad[:rank] = R, c
     return Relax(M, d, R, c, float(np.sqrt(rl.discrepancy(sigma, rank))), cs.friction.mu,
-                 rl._sign(cs), Rp, cpad)
+                 rl.sliding_sign(cs), Rp, cpad)
 
 
 def compiled(rx: Relax, soc: bool, level: float) -> cp.Problem:
-    """The DPP problem of ``relaxation._compile`` with this frame's parameter values."""
-    comp = rl._compile(rx.M, rx.d, len(rx.cpad), rx.mu, rx.sign, soc)
+    """The DPP problem of ``relaxation.compile_cvxpy`` with this frame's parameter values."""
+    comp = rl.compile_cvxpy(rx.M, rx.d, len(rx.cpad), rx.mu, rx.sign, soc)
     comp.R.value, comp.c.value, comp.level.value = rx.Rp, rx.cpad, level
     return comp.problem
 
@@ -448,7 +448,7 @@ def _direct(rx: Relax, eps: float, limit_s: float):
     (as ``relaxation._solve_direct``), solved by Clarabel with explicit tolerances.
     Returns (found, ms, residuals, Σu, SOC multiplier)."""
     t0 = time.perf_counter()
-    pat = rl._pattern(rx.M, rx.d, len(rx.c), rx.mu, rx.sign)
+    pat = rl.clarabel_pattern(rx.M, rx.d, len(rx.c), rx.mu, rx.sign)
     vals = pat.vals.copy()
     vals[pat.r_slots] = rx.R.ravel()
     A = sp.csc_matrix((vals[pat.perm], pat.A.indices, pat.A.indptr), shape=pat.A.shape)

@@ -46,10 +46,10 @@ import numpy as np
 from rodforce.solver.evaluation.synthetic import (
     SOFT_TIP_LENGTH_MM,
     Case,
-    _linear_bend,
-    _positions,
     bend_angle_deg,
+    linear_bend_rad,
     self_contact,
+    spaced_positions,
 )
 from rodforce.solver.simulate.rod import PointLoad, Rod, Simulation, simulate
 
@@ -254,7 +254,7 @@ def _draw(scenario: str, rng: np.random.Generator, n: int, dim: int
     tracks: list[_Track] = []
     if scenario in ("held_pushed", "soft_tip"):
         k = int(rng.integers(1, 3))
-        s, m, sg = _positions(rng, k, lo, hi, MIN_SPACING_MM), _logu(rng, 20, 300, k), sign(k)
+        s, m, sg = spaced_positions(rng, k, lo, hi, MIN_SPACING_MM), _logu(rng, 20, 300, k), sign(k)
         g = rng.uniform(1.8, 2.2)
         tracks = [still(s[j], sg[j] * m[j] * (1 + (g - 1) * ramp)) for j in range(k)]
     elif scenario in ("advancing", "withdrawing"):
@@ -262,12 +262,12 @@ def _draw(scenario: str, rng: np.random.Generator, n: int, dim: int
         mu = float(rng.uniform(0.05, MU_MAX))
         k, travel = int(rng.integers(1, 3)), float(n - 1)
         rng_lo, rng_hi = (lo, hi - travel) if slide > 0 else (lo + travel, hi)
-        s0 = _positions(rng, k, rng_lo, rng_hi, MIN_SPACING_MM)
+        s0 = spaced_positions(rng, k, rng_lo, rng_hi, MIN_SPACING_MM)
         m, sg = _logu(rng, 20, 300, k), sign(k)
         tracks = [_Track(s=s0[j] + slide * f, u=float(rng.uniform(0.5, 1.0)),
                          fn=sg[j] * m[j] * rng.uniform(0.9, 1.1, n)) for j in range(k)]
     elif scenario == "appearing":
-        s, sg = _positions(rng, 2, lo, hi, MIN_SPACING_MM), sign(2)
+        s, sg = spaced_positions(rng, 2, lo, hi, MIN_SPACING_MM), sign(2)
         weak = int(rng.integers(2))
         absent = max(1, min(int(rng.integers(3, 6)), n - 2))
         fw = np.zeros(n)
@@ -282,7 +282,7 @@ def _draw(scenario: str, rng: np.random.Generator, n: int, dim: int
             tracks.append(still(rng.uniform(s_tip + 20.0, hi), sign(1)[0] * _logu(rng, 20, 300)
                                 * ones))
     elif scenario == "weak_third":
-        s, sg = _positions(rng, 3, lo, hi, MIN_SPACING_MM), sign(3)
+        s, sg = spaced_positions(rng, 3, lo, hi, MIN_SPACING_MM), sign(3)
         m = _logu(rng, 60, 400, 3)
         m[int(rng.integers(3))] = rng.uniform(15.0, 30.0)
         tracks = [still(s[j], sg[j] * m[j] * rng.uniform(0.95, 1.05, n)) for j in range(3)]
@@ -292,7 +292,7 @@ def _draw(scenario: str, rng: np.random.Generator, n: int, dim: int
         tracks = [still(s1 + d, sg * m[j] * ones)
                   for j, d in enumerate((0.0, CLOSE_PAIR_GAP_MM))]
     elif scenario == "3d":
-        s, m = _positions(rng, 2, lo, hi, MIN_SPACING_MM), _logu(rng, 20, 300, 2)
+        s, m = spaced_positions(rng, 2, lo, hi, MIN_SPACING_MM), _logu(rng, 20, 300, 2)
         b1 = rng.uniform(0.0, 2 * np.pi)
         b2 = b1 + rng.choice([-1.0, 1.0]) * rng.uniform(np.pi / 6, 5 * np.pi / 6)
         for j, b in enumerate((b1, b2)):  # |sin(b2 - b1)| >= sin 30° = 0.5
@@ -328,7 +328,7 @@ def _plausible(loads: list[PointLoad], dim: int, ei_of) -> bool:
     fn = np.array([ld.normal_mN for ld in loads])
     lateral = (fn[:, None] if dim == 2
                else fn[:, None] * np.array([ld.normal_direction for ld in loads])[:, 1:])
-    return _linear_bend(s, lateral, ei_of, LENGTH_MM) <= np.radians(1.6 * MAX_BEND_DEG)
+    return linear_bend_rad(s, lateral, ei_of, LENGTH_MM) <= np.radians(1.6 * MAX_BEND_DEG)
 
 
 def make_sequence(

@@ -27,8 +27,8 @@ import numpy as np
 
 from rodforce.solver.simulate.rod import PointLoad, Rod, Simulation, simulate
 
-__all__ = ["FAMILIES", "Case", "bend_angle_deg", "make_case", "make_cases", "out_of_plane_mm",
-           "self_contact"]
+__all__ = ["FAMILIES", "Case", "bend_angle_deg", "linear_bend_rad", "make_case", "make_cases",
+           "out_of_plane_mm", "self_contact", "spaced_positions"]
 
 FAMILIES = ("planar", "3d", "soft_tip", "three_forces", "preshaped")
 WIRE_DIAMETER_MM = 0.889  # 0.035"
@@ -186,7 +186,7 @@ def self_contact(points: np.ndarray, s: np.ndarray, gap_mm: float = WIRE_DIAMETE
     return bool(np.any(d[far] < gap_mm))
 
 
-def _linear_bend(s_k, lateral, ei_of, length) -> float:
+def linear_bend_rad(s_k, lateral, ei_of, length) -> float:
     """Small-deflection estimate (rad) of the largest tangent rotation: a cheap pre-check.
 
     ``lateral`` (K, c): the forces' lateral components (c = 1 in 2D, 2 in 3D).
@@ -199,8 +199,10 @@ def _linear_bend(s_k, lateral, ei_of, length) -> float:
     return float(np.max(np.linalg.norm(rot, axis=1)))
 
 
-def _positions(rng, k, lo, hi, spacing) -> np.ndarray:
-    # uniform over the set of sorted positions with gaps >= spacing
+def spaced_positions(rng: np.random.Generator, k: int, lo: float, hi: float, spacing: float
+                     ) -> np.ndarray:
+    """``k`` sorted positions in [lo, hi] (mm) at least ``spacing`` apart, uniform over all
+    such sets (raises ``ValueError`` when they do not fit)."""
     span = hi - lo - spacing * (k - 1)
     if span < 0:
         raise ValueError(f"{k} forces at {spacing} mm spacing do not fit in [{lo}, {hi}] mm")
@@ -280,7 +282,7 @@ def make_case(
         rest, rest_angle = None, 0.0
         if family == "preshaped":
             rest, rest_angle = _rest_curvature(rng, length_mm, dim)
-        s_k = _positions(rng, k, *s_range_mm, min_spacing_mm)
+        s_k = spaced_positions(rng, k, *s_range_mm, min_spacing_mm)
         mag = np.exp(rng.uniform(lo_f, hi_f, k))
         mu = float(rng.uniform(0.0, mu_max))
         sliding = int(rng.choice([-1, 1]))
@@ -296,7 +298,7 @@ def make_case(
             if k >= 2 and family == "3d" and np.max(np.abs(np.sin(beta[1:] - beta[0]))) < 0.5:
                 continue  # nearly coplanar forces: not the non-planar case this family is for
         lateral = fn[:, None] if dim == 2 else fn[:, None] * np.asarray(dirs)[:, 1:]
-        estimate = _linear_bend(s_k, lateral, lambda s: np.interp(s, ei_s, ei_v), length_mm)
+        estimate = linear_bend_rad(s_k, lateral, lambda s: np.interp(s, ei_s, ei_v), length_mm)
         if estimate > np.radians(1.6 * max_bend_deg + rest_angle):
             continue  # hopeless: skip the (costlier) nonlinear solve
         loads = [

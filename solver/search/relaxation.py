@@ -130,7 +130,12 @@ def _normal_norm(b, u, soc: bool) -> list:
     return [b @ D.T <= cp.reshape(u, (u.shape[0], 1), order="C") @ np.ones((1, len(D)))]
 
 
-def _compile(M: int, d: int, r: int, mu: float | None, sign: int | None, soc: bool) -> _Compiled:
+def compile_cvxpy(M: int, d: int, r: int, mu: float | None, sign: int | None, soc: bool
+                  ) -> _Compiled:
+    """The CVXPY problem (DPP, Parameters ``R`` (r, M·d), ``c``, the level) of the
+    relaxation for M candidates in d dimensions, friction ``mu`` and sliding ``sign``
+    (:func:`sliding_sign`): the cone program, or with ``soc`` false the penalized form
+    (module docstring). Uncached: :func:`solve_relaxation` keeps the compiled ones."""
     X = cp.Variable((M, d))  # column 0: scaled tangential part, 1..: scaled normal part
     u = cp.Variable(M)
     R = cp.Parameter((r, M * d))
@@ -158,7 +163,7 @@ def _compiled(key: tuple) -> _Compiled:
         if hit is not None:
             _CACHE.move_to_end(key)
             return hit
-    comp = _compile(*key[:6])
+    comp = compile_cvxpy(*key[:6])
     with _CACHE_LOCK:
         _CACHE[key] = comp
         while len(_CACHE) > _CACHE_SIZE:
@@ -202,7 +207,9 @@ def discrepancy(sigma_mm: float, rank: int) -> float:
     return float(sigma_mm**2 * (rank + 2.0 * np.sqrt(2.0 * rank)))
 
 
-def _sign(cs: ConstraintSet) -> int | None:
+def sliding_sign(cs: ConstraintSet) -> int | None:
+    """The sign the tangential parts must have under ``cs``'s sliding rule: 1 inserting,
+    −1 retracting, 0 none (no tangential force), ``None`` when unknown."""
     return {"inserting": 1, "retracting": -1, "none": 0}.get(cs.sliding.sliding)
 
 
@@ -214,7 +221,7 @@ def solve_relaxation(
     M, d = gs.M, gs.dim
     L, R, c, rank = reduce_grid(gs)
     rho2 = discrepancy(sigma_mm, rank)
-    sign = _sign(cs)
+    sign = sliding_sign(cs)
     t0 = time.perf_counter()
     if direct:
         X, status = _solve_direct(M, d, R, c, rho2, cs.friction.mu, sign, time_limit_s)
@@ -259,7 +266,7 @@ class _Pattern:
     cones: list
 
 
-def _pattern(M: int, d: int, r: int, mu: float | None, sign: int | None) -> _Pattern:
+def clarabel_pattern(M: int, d: int, r: int, mu: float | None, sign: int | None) -> _Pattern:
     """The cached structure with μ written into its values (μ as a key missed the cache
     whenever μ changed; a 3D structure takes ~4 ms to build)."""
     pat = _structure(M, d, r, mu is not None, sign)
@@ -340,7 +347,7 @@ def _structure(M: int, d: int, r: int, friction: bool, sign: int | None) -> _Pat
 
 def _solve_direct(M, d, R, c, rho2, mu, sign, time_limit_s) -> tuple[np.ndarray | None, str]:
     r = len(c)
-    pat = _pattern(M, d, r, mu, sign)
+    pat = clarabel_pattern(M, d, r, mu, sign)
     vals = pat.vals.copy()
     vals[pat.r_slots] = R.ravel()
     A = sp.csc_matrix((vals[pat.perm], pat.A.indices, pat.A.indptr), shape=pat.A.shape)

@@ -51,9 +51,9 @@ def test_tiers_parse_and_noise_is_per_frame(accuracy):
     with pytest.raises(ValueError, match="^--noise"):
         accuracy.Tier.parse("loud")
     # the noisy view of a frame does not depend on what else is run
-    a = accuracy._noise_rng(1, "planar", tiers[2], 3).normal(size=4)
-    b = accuracy._noise_rng(1, "planar", tiers[2], 3).normal(size=4)
-    c = accuracy._noise_rng(1, "planar", tiers[3], 3).normal(size=4)
+    a = accuracy.noise_rng(1, "planar", tiers[2], 3).normal(size=4)
+    b = accuracy.noise_rng(1, "planar", tiers[2], 3).normal(size=4)
+    c = accuracy.noise_rng(1, "planar", tiers[3], 3).normal(size=4)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 

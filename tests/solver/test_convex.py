@@ -241,7 +241,12 @@ def _eigen_reduction(gs):
 def test_low_rank_reduction_reproduces_the_eigen_reduction(cases, family):
     """Same rank (so the same discrepancy ρ²), the same quadratic fit term, and the same
     relaxation optimum as the eigen-decomposition the pivoted Cholesky route replaces."""
-    from rodforce.solver.search.relaxation import _sign, _solve_direct, discrepancy, reduce_grid
+    from rodforce.solver.search.relaxation import (
+        _solve_direct,
+        discrepancy,
+        reduce_grid,
+        sliding_sign,
+    )
 
     gs, cs = _grid(cases, family)
     R0, c0 = _eigen_reduction(gs)
@@ -254,7 +259,8 @@ def test_low_rank_reduction_reproduces_the_eigen_reduction(cases, family):
     rho2 = discrepancy(0.05, rank)
     objective = []
     for R, c in ((R0, c0), (R1, c1)):
-        X, status = _solve_direct(gs.M, gs.dim, R, c, rho2, cs.friction.mu, _sign(cs), None)
+        X, status = _solve_direct(gs.M, gs.dim, R, c, rho2, cs.friction.mu, sliding_sign(cs),
+                                  None)
         assert status == "optimal"
         u = np.maximum(np.linalg.norm(X[:, 1:], axis=1), np.abs(X[:, 0]) / cs.friction.mu)
         objective.append(u.sum())
@@ -264,9 +270,9 @@ def test_low_rank_reduction_reproduces_the_eigen_reduction(cases, family):
 def test_friction_coefficient_is_a_value_of_the_cached_pattern(cases):
     """A frame with another μ reuses the cached structure and solves exactly as a
     freshly built pattern does."""
-    from rodforce.solver.search.relaxation import _pattern, _structure
+    from rodforce.solver.search.relaxation import _structure, clarabel_pattern
 
-    pat = _pattern(141, 2, 32, 0.123, None)
+    pat = clarabel_pattern(141, 2, 32, 0.123, None)
     assert len(pat.mu_slots) == 2 * 141 and np.all(pat.vals[pat.mu_slots] == -0.123)
     _, prob = _one_problem(cases)
     other = replace(prob, friction=replace(prob.friction, coefficient=0.123))
