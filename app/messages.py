@@ -1,7 +1,9 @@
-"""Error messages of the request schemas as ``{"field", "message", "type"}`` entries.
+"""Error messages of the request schemas as ``{"field", "message", "type"}`` entries, and
+the solver's warnings in the request's terms (:func:`in_request_terms`).
 
-Shared by the HTTP error replies (:mod:`rodforce.app.errors`) and the command line, so
-both say the same words; no web framework is needed to use it.
+Shared by the HTTP error replies (:mod:`rodforce.app.errors`), the replies
+(:mod:`rodforce.app.render`) and the command line, so all say the same words; no web
+framework is needed to use it.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from collections.abc import Iterable, Sequence
 
 from rodforce.app.schemas import MISSING
 from rodforce.errors import InputError
+from rodforce.solver.methods.input_checks import CHECK_STIFFNESS_AND_UNITS, PIXELS_TO_MM
 
 # pydantic puts the member type of a union into the location: drop it.
 _TYPE_TAG_RE = re.compile(r"^(float|int|str|bool|none|.*\[.*\]|function-.*|tagged-union.*)$")
@@ -92,10 +95,25 @@ def field_errors(errors: Sequence[dict], prefix: str = "") -> list[dict]:
     return out
 
 
-
-
 def one_line(errors: list[dict]) -> str:
     """``"field: message; ..."`` for the first three entries (the HTTP ``message``)."""
     first = "; ".join(f"{e['field']}: {e['message']}" if e["field"] else e["message"]
                       for e in errors[:3])
     return first + (f" (and {len(errors) - 3} more)" if len(errors) > 3 else "")
+
+
+REQUEST_HINTS = {
+    PIXELS_TO_MM: "set units 'px' and pixel_spacing_mm",
+    CHECK_STIFFNESS_AND_UNITS: "check instrument.bending_stiffness_Nmm2 and centerline.units",
+}
+"""The solver's advice (:mod:`rodforce.solver.methods.input_checks`) -> the request fields
+that act on it: a request can say its points are pixels (``centerline.units``,
+``pixel_spacing_mm``), a library caller cannot."""
+
+
+def in_request_terms(warning: str) -> str:
+    """A solver warning as the HTTP and CLI replies word it: the solver's advice replaced by
+    the request fields of :data:`REQUEST_HINTS`."""
+    for solver_words, request_words in REQUEST_HINTS.items():
+        warning = warning.replace(solver_words, request_words)
+    return warning

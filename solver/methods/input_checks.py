@@ -5,6 +5,13 @@
 be right (pixels sent as mm, coordinates in the wrong unit seen from their noise and
 bends, dropped duplicates, an unused solver, forces no instrument bears). Each warning
 names the field to check.
+
+The warnings speak of the points in mm, as the library takes them: what a caller can do
+about pixels is said in the solver's terms (:data:`PIXELS_TO_MM`,
+:data:`CHECK_STIFFNESS_AND_UNITS`). The HTTP layer puts its request fields in their place
+(``centerline.units 'px'`` and ``pixel_spacing_mm``, see
+:func:`rodforce.app.messages.in_request_terms`), so the service and the CLI keep their
+words while a library caller is not told to set fields it does not have.
 """
 
 from __future__ import annotations
@@ -31,6 +38,12 @@ ORDER_RMS_RATIO = 1.5
 times the other's is wrong (measured: the wrong one was 2.3–11× worse on 20 of 20
 simulated frames of all five families)."""
 
+
+PIXELS_TO_MM = "multiply them by the pixel spacing (mm)"
+"""What to do with pixel coordinates, after "if the coordinates are pixels, "."""
+CHECK_STIFFNESS_AND_UNITS = ("check instrument.bending_stiffness_Nmm2 and that the coordinates "
+                             "are in mm")
+"""What to check when a force is more than an instrument bears."""
 
 UNDECIDED_ORDER = ("centerline.order: the shape does not show which end is the free tip, so "
                    "the first point was taken as the tip; set centerline.order to "
@@ -197,15 +210,13 @@ def input_notes(problem: Problem, model: RodModel) -> list[str]:
     length = model.cl.length_mm
     if length > FIELD_OF_VIEW_MM:
         notes.append(f"centerline.units: the centerline is {length:.0f} mm long, longer than "
-                     "a fluoroscopy image shows; if the coordinates are pixels, set "
-                     "units 'px' and pixel_spacing_mm")
+                     f"a fluoroscopy image shows; if the coordinates are pixels, {PIXELS_TO_MM}")
     notes += unit_notes(problem, model)
     pts = np.asarray(problem.points_mm, dtype=float)
     if np.all(pts == np.round(pts)) and np.median(np.linalg.norm(np.diff(pts, axis=0),
                                                                  axis=1)) <= 1.5:
         notes.append("centerline.units: every coordinate is a whole number about 1 apart, as "
-                     "pixel coordinates are; if they are pixels, set units 'px' and "
-                     "pixel_spacing_mm")
+                     f"pixel coordinates are; if they are pixels, {PIXELS_TO_MM}")
     known = problem.method == "known" or (problem.method == "auto"
                                           and bool(problem.contacts.known_positions_mm))
     if problem.solver and known:
@@ -314,9 +325,9 @@ def unit_notes(problem: Problem, model: RodModel) -> list[str]:
     if noise > MAX_PLAUSIBLE_NOISE_MM:
         notes.append(f"centerline.units: the points scatter by {noise:.3g} mm per coordinate "
                      "(fit.point_noise_mm), more than the segmentation of a fluoroscopy image "
-                     "errs (about one pixel, 0.1–0.5 mm); if the coordinates are pixels, set "
-                     "units 'px' and pixel_spacing_mm, and if they are in 0.1 mm or another "
-                     "unit, convert them to mm")
+                     "errs (about one pixel, 0.1–0.5 mm); if the coordinates are pixels, "
+                     f"{PIXELS_TO_MM}, and if they are in 0.1 mm or another unit, convert them "
+                     "to mm")
     radius, at_s, upper = tightest_bend(model.cl, problem.smoothing)
     if upper < MIN_PLAUSIBLE_BEND_RADIUS_MM:
         notes.append(f"centerline.units: the centerline bends with a radius of {radius:.2g} mm "
@@ -331,6 +342,5 @@ def output_notes(result: Result) -> list[str]:
     big = [f.magnitude_mN for f in result.forces if f.magnitude_mN > MAX_PLAUSIBLE_FORCE_MN]
     if big:
         return [f"forces: {max(big):.0f} mN is more than a guidewire or catheter can bear "
-                "without kinking; check instrument.bending_stiffness_Nmm2 and "
-                "centerline.units"]
+                f"without kinking; {CHECK_STIFFNESS_AND_UNITS}"]
     return []

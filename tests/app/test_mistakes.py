@@ -103,6 +103,27 @@ def test_pixels_sent_as_mm(client, tmp_path, capsys):
     _warned(client, tmp_path, capsys, whole, r"every coordinate is a whole number")
 
 
+def test_the_library_is_told_what_to_do_with_pixels_in_its_own_terms(client):
+    """``rodforce.estimate`` takes mm and has no ``units`` field: its warning says what to
+    do with pixel coordinates, and the HTTP reply names the request fields instead, the
+    rest of the words the same."""
+    import rodforce
+
+    body = copy.deepcopy(KNOWN)
+    body["centerline"]["points"] = (np.asarray(KNOWN["centerline"]["points"]) / 0.25).tolist()
+    http = _units_warnings(client.post("/v1/estimate", json=body).json())
+    lib = [w for w in rodforce.estimate(
+        np.asarray(body["centerline"]["points"]), KNOWN["instrument"]["bending_stiffness_Nmm2"],
+        KNOWN["contacts"]["known_positions_mm"], friction=KNOWN["friction"],
+        method="known").warnings if w.startswith("centerline.units")]
+    assert len(http) == len(lib) == 1
+    assert "pixel_spacing_mm" not in lib[0] and "'px'" not in lib[0]
+    assert lib[0].endswith("if the coordinates are pixels, multiply them by the pixel "
+                           "spacing (mm)")
+    assert http[0] == lib[0].replace("multiply them by the pixel spacing (mm)",
+                                     "set units 'px' and pixel_spacing_mm")
+
+
 def _units_warnings(reply: dict) -> list[str]:
     return [w for w in reply["warnings"] if w.startswith("centerline.units")]
 
