@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, Field, SkipValidation, StrictBool
+from pydantic import BaseModel, Field, SkipValidation, StrictBool, field_validator
 
 from rodforce.app.schemas import (
     Centerline,
@@ -16,6 +16,7 @@ from rodforce.app.schemas import (
 )
 from rodforce.solver.methods.sequence import MAX_WINDOW_FRAMES
 from rodforce.solver.methods.sequence import Tracking as SolverTracking
+from rodforce.tracking import MAX_ID_CHARS
 
 
 class Tracking(Strict):
@@ -36,9 +37,17 @@ class Tracking(Strict):
 class SequenceFrame(Strict):
     """One frame of a sequence."""
 
-    id: str | int | None = Field(None, description="Client's frame id, echoed in the reply")
+    id: str | int | None = Field(None, description=f"Client's frame id (at most "
+                                 f"{MAX_ID_CHARS} characters), echoed in the reply")
     t_s: Finite | None = Field(None, description="Acquisition time (s)")
     centerline: Centerline
+
+    @field_validator("id")
+    @classmethod
+    def _short_id(cls, v: str | int | None) -> str | int | None:
+        if isinstance(v, str) and len(v) > MAX_ID_CHARS:
+            raise ValueError(f"at most {MAX_ID_CHARS} characters, got {len(v)}")
+        return v
 
 
 class SequenceSettings(FrameSettings):

@@ -15,11 +15,10 @@ from rodforce.app import errors
 from rodforce.app.errors import ApiError
 from rodforce.app.render import estimate_response
 from rodforce.app.sequence_schemas import SequenceFrame, SequenceRequest, SequenceSettings
+from rodforce.errors import InputError
 from rodforce.solver.methods.sequence_runner import FrameOutcome, SequenceRunner
 from rodforce.solver.methods.tracks import TrackLinker
-
-MAX_ID_CHARS = 128
-"""The longest frame id echoed in a reply (a longer one is refused by the schema)."""
+from rodforce.tracking import MAX_ID_CHARS
 
 
 class FrameFailed(Exception):
@@ -92,8 +91,11 @@ def run_sequence(svc, body: SequenceRequest, request_id: str | None = None) -> d
         p, w = frame_problem(svc, body, raw, f"frames[{i}]")
         problems.append(p)
         notes.append(w)
-    runner = SequenceRunner(body.tracking.to_solver(), svc.estimate_fn)
-    outcomes = runner.solve(problems)
+    try:
+        runner = SequenceRunner(body.tracking.to_solver(), svc.estimate_fn)
+        outcomes = runner.solve(problems)
+    except InputError as exc:  # settings no frame can be solved with: the request's 422
+        raise errors.from_input_error(exc) from None
     frames = [render(svc, bases[o.index], o, notes[o.index], f"frames[{o.index}]",
                      request_id) for o in outcomes]
     ok = sum(1 for f in frames if "error" not in f)

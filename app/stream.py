@@ -58,6 +58,7 @@ from rodforce.app.middleware import SUBPROTOCOL
 from rodforce.app.sequence_schemas import SequenceSettings
 from rodforce.app.sequences import StreamRun, frame_base
 from rodforce.errors import InputError
+from rodforce.tracking import MAX_ID_CHARS
 
 stream = APIRouter(tags=["estimate"])
 
@@ -66,9 +67,6 @@ NORMAL, GOING_AWAY, UNSUPPORTED, POLICY, TOO_BIG, INTERNAL, TRY_LATER = (
     1000, 1001, 1003, 1008, 1009, 1011, 1013)
 MAX_REASON_BYTES = 123  # a close frame's payload is 125 bytes, 2 of them the code
 FRAME_TYPES = (None, "frame")
-# A frame id is echoed in its reply, in ``skipped`` and in ``tracks``, and kept for the
-# stream's life: the cap bounds what a client can make the server hold and send back.
-MAX_ID_CHARS = 128
 # Names of skipped frames listed in one reply; beyond them only the count (the skipped
 # frames between two replies are consecutive, so the count and the index say which).
 MAX_SKIPPED_NAMES = 100

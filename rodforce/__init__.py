@@ -9,6 +9,9 @@ solver)::
     for f in result.forces:
         print(f.s_mm, f.magnitude_mN, f.ci95_range_mN)
 
+    recording = rodforce.track(frames, 600.0, tracking={"window_frames": 8})
+    tracker = rodforce.Tracker(600.0); result = tracker.push(points_mm)   # live
+
 Units: mm, mN, N·mm²; arclength ``s`` from the distal tip. Names are loaded on first
 use, so ``import rodforce`` is cheap.
 """
@@ -24,8 +27,9 @@ try:
 except PackageNotFoundError:  # run from a source tree that is not installed
     __version__ = "0+unknown"
 
-__all__ = ["Force", "InputError", "LimitExceeded", "PointLoad", "Problem", "Result", "Rod",
-           "Simulation", "__version__", "estimate", "make_problem", "reanalyze", "simulate"]
+__all__ = ["Force", "InputError", "LimitExceeded", "PointLoad", "Problem", "Recording",
+           "Result", "Rod", "Simulation", "Tracker", "__version__", "estimate", "make_problem",
+           "reanalyze", "simulate", "track"]
 
 _WHERE = {
     "estimate": "rodforce.api", "make_problem": "rodforce.api",
@@ -35,6 +39,8 @@ _WHERE = {
     "simulate": "rodforce.solver.simulate", "Rod": "rodforce.solver.simulate",
     "PointLoad": "rodforce.solver.simulate", "Simulation": "rodforce.solver.simulate",
     "reanalyze": "rodforce.app.reanalyze",
+    "track": "rodforce.tracking", "Tracker": "rodforce.tracking",
+    "Recording": "rodforce.tracking",
 }
 
 if TYPE_CHECKING:
@@ -43,6 +49,7 @@ if TYPE_CHECKING:
     from rodforce.errors import InputError, LimitExceeded
     from rodforce.solver.problem import Force, Problem, Result
     from rodforce.solver.simulate import PointLoad, Rod, Simulation, simulate
+    from rodforce.tracking import Recording, Tracker, track
 
 
 def __getattr__(name: str) -> Any:

@@ -45,6 +45,26 @@ def test_a_bad_frame_gets_its_own_error_and_the_rest_are_solved(client, recordin
                                        if i != 2)
 
 
+def test_a_frame_id_over_128_characters_is_that_frames_error(client, recording):
+    req = copy.deepcopy(recording)
+    req["frames"][1]["id"] = "x" * 129
+    req["frames"][2]["id"] = "y" * 128
+    body = client.post("/v1/estimate/sequence", json=req).json()
+    bad = body["frames"][1]
+    assert bad["id"] is None and fields_of(bad["error"]) == ["frames[1].id"]
+    assert body["frames"][2]["id"] == "y" * 128 and "forces" in body["frames"][2]
+    assert body["failed"] == 1
+
+
+def test_a_window_too_large_to_hold_is_a_422(client, recording):
+    req = copy.deepcopy(recording)
+    req["tracking"] = {"window_frames": 64}
+    req["contacts"] = {**req["contacts"], "grid_spacing_mm": 0.15}
+    r = client.post("/v1/estimate/sequence", json=req)
+    assert r.status_code == 422, r.text
+    assert fields_of(r.json()) == ["tracking.window_frames"]
+
+
 @pytest.mark.parametrize("tracking,field", [
     ({"window_frames": 0}, "tracking.window_frames"),
     ({"window_frames": 2.5}, "tracking.window_frames"),
