@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from rodforce.errors import InputError
+from rodforce.solver.problem import METHOD_NAMES
 
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     # Threaded BLAS makes the small dense kernels here several times slower.
@@ -239,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=None, help="local worker processes "
                    "(default: one per core); with --scheduler, workers to wait for")
     p.add_argument("--method", default=None,
-                   choices=["auto", "known", "paper", "convex", "global"],
+                   choices=list(METHOD_NAMES),
                    help="override every input's method")
     p.add_argument("--chunk-frames", type=int, default=2000, help="split pooled recordings "
                    "longer than this into chunks solved in parallel (0: never)")

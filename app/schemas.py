@@ -216,7 +216,7 @@ class FrameSettings(Strict):
     contacts: Contacts = Field(default_factory=Contacts)
     friction: Friction = Field(default_factory=Friction)
     smoothing: Smoothing = Field(default_factory=Smoothing)
-    method: Literal["auto", "known", "paper", "convex", "global"] = "auto"
+    method: sp.Method = "auto"
     solver: str | None = Field(None, description="Backend for the convex method, e.g. 'clarabel'")
     time_limit_ms: Finite | None = Field(None, gt=0, description="Per frame")
 

@@ -7,6 +7,7 @@ mN or N·mm²; arclength ``s`` is measured from the distal tip.
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -15,6 +16,8 @@ import numpy as np
 from rodforce.errors import InputError
 
 Method = Literal["auto", "known", "paper", "convex", "global"]
+METHOD_NAMES: tuple[str, ...] = typing.get_args(Method)
+"""The request's method names, in the order the docs list them (the one list)."""
 Sliding = Literal["unknown", "inserting", "retracting", "none"]
 
 
@@ -128,9 +131,9 @@ class Problem:
         if self.order not in ("tip_to_base", "base_to_tip", "auto"):
             raise InputError("centerline.order", f"must be tip_to_base, base_to_tip or auto, "
                                                  f"got {self.order!r}")
-        if self.method not in ("auto", "known", "paper", "convex", "global"):
-            raise InputError("method", f"unknown method {self.method!r} (auto, known, "
-                                       "paper, convex, global)")
+        if self.method not in METHOD_NAMES:
+            raise InputError("method", f"unknown method {self.method!r} "
+                                       f"({', '.join(METHOD_NAMES)})")
         checks.check_solver(self.solver)
         if self.method == "known" and not c.known_positions_mm:
             raise InputError("contacts.known_positions_mm", "method 'known' needs positions")

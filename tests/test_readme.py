@@ -26,3 +26,19 @@ def test_python_quick_start_runs_as_written() -> None:
     assert [ln.split(":")[0] for ln in lines] == ["47.6 mm", "90.2 mm"]
     assert "70.8 mN" in lines[0] and "139.4 mN" in lines[1]
     assert "It prints 70.8 mN at 47.6 mm and 139.4 mN at 90.2 mm" in text
+
+
+def test_python_sequence_quick_start_runs_as_written() -> None:
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"\*\*Python sequences\*\*:[^`]*```python\n(.*?)```", text, re.S).group(1)
+    out = io.StringIO()
+    cwd = os.getcwd()
+    try:
+        os.chdir(ROOT)
+        with contextlib.redirect_stdout(out):
+            exec(compile(block, "README.md", "exec"), {})
+    finally:
+        os.chdir(cwd)
+    lines = out.getvalue().splitlines()
+    assert [ln.split(" ")[0] for ln in lines[:12]] == [str(i) for i in range(12)]
+    assert lines[-1].endswith("live") and not lines[-1].startswith("0 tracks")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from importlib import metadata
 
+from rodforce.solver.problem import METHOD_NAMES
+
 BLAS_ENV = {"OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
 
@@ -13,7 +15,7 @@ TABLES = ("forces", "frames", "errors")
 SUFFIXES = (".json", ".jsonl", ".ndjson")
 
 
-METHODS = ("auto", "known", "paper", "convex", "global")
+METHODS = METHOD_NAMES
 
 
 DEFAULT_CHUNK_FRAMES = 2000

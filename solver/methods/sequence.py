@@ -139,7 +139,8 @@ def _reach(frames: list[FrameData], drift_mm: float) -> list[int]:
 
 
 def decide(frames: list[FrameData], target: int, drift_mm: float,
-           cache: dict | None = None, deadline: Deadline = NO_DEADLINE) -> WindowChoice:
+           cache: dict | None = None, deadline: Deadline = NO_DEADLINE,
+           max_forces: int | None = None) -> WindowChoice:
     """Count and support of ``frames[target]`` from its window ``frames`` (time order).
 
     Up to two forces: the exact birth-and-death path
@@ -148,16 +149,18 @@ def decide(frames: list[FrameData], target: int, drift_mm: float,
     a window for the other targets of the same window and the same prices (a
     recording's first and last frames share one when their τ agree); its key holds
     everything the paths depend on, so the answer does not depend on which target
-    asked first.
+    asked first. ``max_forces`` caps the count below the constraints' (the
+    deadline's fallback pools at most two).
     """
     fd_t = frames[target]
     count = fd_t.cs.count
-    key = (tuple(f.index for f in frames), float(fd_t.tau), count.k_min, count.k_max,
+    k_max = min(count.k_max, MAX_POOLED_FORCES if max_forces is None else max_forces)
+    key = (tuple(f.index for f in frames), float(fd_t.tau), count.k_min, k_max,
            float(drift_mm))
     if cache is not None and key in cache:
         options = cache[key]
     else:
-        options = _window_options(frames, target, drift_mm, deadline)
+        options = _window_options(frames, target, drift_mm, deadline, k_max)
         if cache is not None:
             cache[key] = options
     W = len(frames)
@@ -175,11 +178,10 @@ def decide(frames: list[FrameData], target: int, drift_mm: float,
 
 
 def _window_options(frames: list[FrameData], target: int, drift_mm: float,
-                    deadline: Deadline) -> dict:
+                    deadline: Deadline, k_max: int) -> dict:
     """The window's candidate explanations: ``{name: (score, supports, labels)}``."""
     fd_t = frames[target]
     k_min = fd_t.cs.count.k_min
-    k_max = min(fd_t.cs.count.k_max, MAX_POOLED_FORCES)
     reach = _reach(frames, drift_mm)
     # A force's path may move by ``r`` cells each frame: its gain in a frame without it is
     # the largest of 2r + 1 χ²_q draws, so κ is the 0.9 quantile of that (Bonferroni).

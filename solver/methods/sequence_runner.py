@@ -16,11 +16,12 @@ this class. It owns:
 - **placing windows** (:func:`centred_window`), and the chunks of a long recording
   (:func:`plan_chunks`);
 - **the deadline**: a frame's pooled search (its own preparation included) stops at the
-  frame's ``time_limit_ms``; the frame is then answered by the single-frame fallback chain
-  with what is left of :data:`DEADLINE_SLACK` × the limit, and says so in
-  ``Result.fallback`` and a warning. A pooled search that fails in any other way falls back
-  the same way; bad input is the frame's error, and nothing a frame raises stops the
-  others;
+  frame's ``time_limit_ms``; the frame is then answered alone from its own grid costs
+  (prepared already: up to two forces, polished, with intervals), and says so in
+  ``Result.fallback`` and a warning. A pooled search that fails in any other way falls
+  back to the single-frame estimate (its fallback chain, with what is left of
+  :data:`DEADLINE_SLACK` × the limit); bad input is the frame's error, and nothing a
+  frame raises stops the others;
 - **the tracks**: ids linked in frame order (:class:`~rodforce.solver.methods.tracks.TrackLinker`),
   or, for a chunk, what the linker needs of each frame (:class:`LinkInput`) so that the
   chunks are linked once.
@@ -75,8 +76,11 @@ DEADLINE_SLACK = 1.5
 """A frame may take up to this many times its ``time_limit_ms``, the fallback included."""
 FALLBACK_MIN_SHARE = 0.1
 """The fallback gets what is left of the slack, but at least this share of the limit."""
-MAX_WINDOW_STATE_BYTES = 256 * 2**20
-"""The most a window's prepared frames may hold (bytes); see the module docstring."""
+MAX_WINDOW_STATE_BYTES = 128 * 2**20
+"""The most a window's prepared frames may hold (bytes); see the module docstring. The
+three-force search's paths over the window take about as much again while they run, so
+a server's peak rises by about twice this for one stream at the largest window and grid
+(``benchmarks/stream_memory.py``)."""
 
 
 def pooled(problem: Problem) -> bool:
@@ -395,9 +399,9 @@ class SequenceRunner:
             return FrameOutcome(fd.index, error=exc)
         except DeadlineExceeded:
             spent = (time.perf_counter() - start) * 1e3
-            return self._fallback(fd.index, problem, start,
-                                  f"the pooled window search reached time_limit_ms "
-                                  f"({limit:g} ms) after {spent:.0f} ms", "time_limit")
+            return self._alone_in_time(fd, problem, start,
+                                       f"the pooled window search reached time_limit_ms "
+                                       f"({limit:g} ms) after {spent:.0f} ms")
         except Exception as exc:  # a failed search: the frame alone still has an answer
             return self._fallback(fd.index, problem, start,
                                   f"the pooled window search failed ({type(exc).__name__}: "
@@ -405,6 +409,29 @@ class SequenceRunner:
         res = answer.result
         res.time_ms = (time.perf_counter() - start) * 1e3
         return FrameOutcome(fd.index, res, link=LinkInput.of(res, answer.earlier))
+
+    def _alone_in_time(self, fd: FrameData, problem: Problem, start: float,
+                       why: str) -> FrameOutcome:
+        """The frame out of time answered alone from what its preparation holds: the
+        best support of up to two forces on its own grid costs (a window of one frame),
+        polished and fitted with its intervals. The single-frame estimate would search
+        the frame again from the start (a 3D frame's search takes longer than most
+        limits); this reuses the costs already paid for."""
+        try:
+            choice = decide([fd], 0, self.tracking.max_drift_mm_per_frame, None,
+                            max_forces=2)
+            res = finish_frame([fd], 0, choice, self.tracking, start).result
+        except InputError as exc:
+            return FrameOutcome(fd.index, error=exc)
+        except Exception as exc:
+            return self._fallback(fd.index, problem, start, f"{why}; alone: "
+                                  f"{type(exc).__name__}: {str(exc)[:200]}", "failed")
+        method = "sequence (this frame alone, up to two forces)"
+        res.fallback = {"method": method, "reason": why, "kind": "time_limit"}
+        res.warnings.append(f"solver: {why}; this frame was solved alone on its own grid "
+                            "costs, with up to two forces (solver.fallback)")
+        res.time_ms = (time.perf_counter() - start) * 1e3
+        return FrameOutcome(fd.index, res, link=LinkInput.of(res))
 
     def _fallback(self, index: int, problem: Problem, start: float, why: str,
                   kind: str) -> FrameOutcome:

@@ -131,7 +131,9 @@ def test_a_frame_out_of_time_is_answered_alone_and_says_so(three):
         assert o.error is None
         fb = o.result.fallback
         assert fb is not None and fb["kind"] == "time_limit"
-        assert o.result.method == fb["method"] != "sequence"
+        assert fb["method"].startswith("sequence (this frame alone")
+        assert o.result.certificate["window_frames"] == [o.index, o.index]
+        assert len(o.result.forces) <= 2
         assert any("time_limit_ms" in w and "solved alone" in w for w in o.result.warnings)
         assert o.result.to_dict()["solver"]["fallback"] == fb
         assert all(f.track_id is not None for f in o.result.forces)
@@ -212,3 +214,35 @@ def test_link_inputs_round_trip(whole):
     li = LinkInput.of(res, [{} for _ in res.forces])
     assert len(li.s_mm) == len(res.forces)
     assert li.link(TrackLinker(2.0), 0) == list(range(1, len(res.forces) + 1))
+
+
+@pytest.mark.slow
+def test_a_long_live_source_holds_flat_memory():
+    """150 pushed frames: what the runner holds stops growing once its window is full
+    (the frames of the window, constant-size track summaries)."""
+    import gc
+    import tracemalloc
+
+    from rodforce.solver.methods.sequence_frames import FrameData
+
+    seq = make_sequences(4, 1, "held_pushed", n_frames=10)[0]
+    rng = np.random.default_rng(4)
+    base = _problems(seq, 4)
+    coarse = dataclasses.replace(base[0].contacts, grid_spacing_mm=2.0)
+    runner = SequenceRunner(Tracking(window_frames=4, causal=True))
+    held = {}
+    tracemalloc.start()
+    try:
+        for i in range(150):
+            p = base[i % len(base)]
+            pts = seq.frames[i % len(base)].noisy_points(0.1, rng)
+            out = runner.push(dataclasses.replace(p, points_mm=pts, contacts=coarse))
+            assert out.error is None, out.error
+            if i + 1 in (30, 150):
+                gc.collect()
+                held[i + 1] = tracemalloc.get_traced_memory()[0]
+                assert sum(isinstance(o, FrameData) for o in gc.get_objects()) <= 4
+    finally:
+        tracemalloc.stop()
+    assert held[150] - held[30] < 1.0 * 2**20, held
+    assert len(runner.linker._live) <= 6
