@@ -1,4 +1,4 @@
-"""``rodforce`` command line: estimate, track, simulate, plot, reanalyze, serve.
+"""``rodforce`` command line: estimate, track, simulate, calibrate, plot, reanalyze, serve.
 
 ``estimate``, ``track`` and ``simulate`` read the same JSON bodies as the HTTP routes
 (``/v1/estimate``, ``/v1/estimate/sequence``, ``/v1/simulate``) and print the same JSON
@@ -123,6 +123,24 @@ def cmd_track(args: argparse.Namespace) -> int:
     return 0 if reply["failed"] == 0 else 1
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """``rodforce calibrate FILE.json``: the body of ``POST /v1/calibrate``, its reply."""
+    from pydantic import ValidationError
+
+    from rodforce.app.calibration_schemas import CalibrateRequest, CalibrationRefused, solve
+    from rodforce.app.messages import field_errors, one_line
+
+    data = _load(args.file)
+    try:
+        reply = solve(CalibrateRequest.model_validate(data))
+    except ValidationError as exc:
+        raise _InputError(one_line(field_errors(exc.errors()))) from exc
+    except CalibrationRefused as exc:  # the same words as the HTTP 422
+        raise _InputError(one_line(exc.errors)) from exc
+    print(json.dumps(reply, indent=2 if args.pretty else None))
+    return 0
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from rodforce.solver.simulate.rod import simulate_from_dict
 
@@ -219,6 +237,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("file")
     p.add_argument("--pretty", action="store_true")
     p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser(
+        "calibrate", help="a wire's bending stiffness from frames with known loads (JSON "
+        "file or -)", description="Solve a calibration request (the body of POST "
+        "/v1/calibrate: frames with known loads) and print its reply: EI(s) with 95 % "
+        "intervals, each frame's fit, warnings. Exit status 2 for bad input.")
+    p.add_argument("file")
+    p.add_argument("--pretty", action="store_true")
+    p.set_defaults(func=cmd_calibrate)
     p = sub.add_parser("plot", help="draw a frame's estimate, or a sequence's tracks, as a PNG",
                        description="A frame request is estimated and drawn; a sequence "
                        "request (with frames) is tracked and its forces drawn over time; a "

@@ -23,6 +23,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException  # noqa
 
 from rodforce import __version__ as VERSION  # noqa: E402  (the installed package's)
 from rodforce.app import errors  # noqa: E402
+from rodforce.app.calibrate import calibrate_api, calibrate_pages  # noqa: E402
 from rodforce.app.errors import ApiError  # noqa: E402
 from rodforce.app.jsonlog import get_logger  # noqa: E402
 from rodforce.app.middleware import ServiceMiddleware  # noqa: E402
@@ -74,6 +75,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             {"name": "estimate", "description": "Contact forces from centerlines"},
             {"name": "examples", "description": "Built-in example requests"},
             {"name": "simulate", "description": "Nonlinear forward model"},
+            {"name": "calibrate", "description": "Bending stiffness from frames with known "
+                                                 "loads"},
             {"name": "operations", "description": "Health, readiness, metrics (no key)"},
         ],
         # FastAPI's own /docs and /redoc load Swagger UI, ReDoc and fonts from public
@@ -86,6 +89,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(stream)
     app.include_router(ops)
     app.include_router(pages)
+    app.include_router(calibrate_api)
+    app.include_router(calibrate_pages)
     mount_static(app)
 
     def _note_invalid(request: Request, err: ApiError) -> None:
@@ -125,7 +130,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     routes = frozenset(getattr(r, "path", None)
                        for r in [*app.routes, *v1.routes, *examples.routes, *stream.routes,
-                                 *ops.routes, *pages.routes])
+                                 *ops.routes, *pages.routes, *calibrate_api.routes,
+                                 *calibrate_pages.routes])
     routes -= {None}
     app.add_middleware(ServiceMiddleware, service=svc, routes=routes)
     if settings.cors_origins:

@@ -27,9 +27,9 @@ try:
 except PackageNotFoundError:  # run from a source tree that is not installed
     __version__ = "0+unknown"
 
-__all__ = ["Force", "InputError", "LimitExceeded", "PointLoad", "Problem", "Recording",
-           "Result", "Rod", "Simulation", "Tracker", "__version__", "estimate", "make_problem",
-           "reanalyze", "simulate", "track"]
+__all__ = ["Calibration", "Force", "InputError", "LimitExceeded", "PointLoad", "Problem",
+           "Recording", "Result", "Rod", "Simulation", "Tracker", "__version__", "calibrate",
+           "estimate", "make_problem", "reanalyze", "simulate", "track"]
 
 _WHERE = {
     "estimate": "rodforce.api", "make_problem": "rodforce.api",
@@ -41,12 +41,15 @@ _WHERE = {
     "reanalyze": "rodforce.app.reanalyze",
     "track": "rodforce.tracking", "Tracker": "rodforce.tracking",
     "Recording": "rodforce.tracking",
+    "calibrate": "rodforce.calibration", "Calibration": "rodforce.solver.calibrate",
 }
 
 if TYPE_CHECKING:
     from rodforce.api import estimate, make_problem
     from rodforce.app.reanalyze import reanalyze
+    from rodforce.calibration import calibrate
     from rodforce.errors import InputError, LimitExceeded
+    from rodforce.solver.calibrate import Calibration
     from rodforce.solver.problem import Force, Problem, Result
     from rodforce.solver.simulate import PointLoad, Rod, Simulation, simulate
     from rodforce.tracking import Recording, Tracker, track
