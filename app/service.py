@@ -23,7 +23,7 @@ from rodforce.app.pool import PoolClosed, QueueFull, SolverPool
 from rodforce.app.render import estimate_response
 from rodforce.app.schemas import BatchRequest, EstimateRequest
 from rodforce.app.settings import Settings
-from rodforce.errors import InputError
+from rodforce.errors import SOLVE_FAILURES, InputError
 from rodforce.solver.methods import estimate as est
 from rodforce.solver.problem import Problem
 
@@ -157,7 +157,7 @@ class Service:
         anything else, a bug."""
         if isinstance(exc, InputError):  # bad input found by the solver
             return errors.from_input_error(exc, prefix)
-        if isinstance(exc, ArithmeticError | RuntimeError | ValueError):
+        if isinstance(exc, SOLVE_FAILURES):
             # The numerical problem of this frame could not be solved: the input's fault.
             self.log.warning("solve failed", extra={"error": type(exc).__name__})
             return errors.invalid([{

@@ -50,7 +50,8 @@ LOG_LEVELS = ("debug", "info", "warning", "error")
 API_KEY_RE = re.compile(r"[A-Za-z0-9._~-]+")
 
 
-def _cores() -> int:
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity), at least 1."""
     try:
         return max(len(os.sched_getaffinity(0)), 1)
     except AttributeError:  # not on Linux
@@ -68,7 +69,7 @@ class Settings:
     max_grid_candidates: int = 1000
     max_batch_frames: int = 500
     max_loads: int = 10
-    workers: int = field(default_factory=_cores)
+    workers: int = field(default_factory=available_cores)
     queue_size: int | None = None  # None: 2 x workers
     max_time_limit_ms: float = 5000.0
     retry_after_s: int = 1

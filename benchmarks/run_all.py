@@ -44,6 +44,8 @@ def _benchmarks(results: Path) -> list[tuple[str, str, list[str]]]:
         ("solvers", "solvers.py", ["--quick"]),
         ("latency", "latency.py", ["--quick"]),
         ("sequence", "sequence.py", ["--per-scenario", "1"]),
+        ("sequence_deadline", "sequence_deadline.py", ["--sequences", "1"]),
+        ("stream_memory", "stream_memory.py", ["--quick"]),
         ("extreme", "extreme.py", ["--cases", "4"]),
         ("reanalyze", "reanalyze.py", []),
     ]

@@ -39,3 +39,9 @@ class LimitExceeded(InputError):
     def __reduce__(self):
         return (type(self), (self.field, self.count, self.noun, self.limit, self.setting,
                              self.hint))
+
+
+SOLVE_FAILURES: tuple[type[Exception], ...] = (ArithmeticError, RuntimeError, ValueError)
+"""What a solve raises when the frame's numerical problem could not be solved (every
+backend failed, non-finite numbers): the frame's own failure, answered as a 422 naming
+``solver``, not a bug. Anything else from a solve is a bug (a 500, logged)."""

@@ -143,9 +143,9 @@ def _engine(scheduler: str | None, workers: int | None, quiet: bool
             raise ReanalyzeError(f"--scheduler {scheduler}: fewer than {workers or 1} "
                                  "worker(s) connected within 120 s") from None
         return client, None, {"scheduler": scheduler}
-    from rodforce.app.settings import _cores
+    from rodforce.app.settings import available_cores
 
-    n = workers or _cores()
+    n = workers or available_cores()
     if not quiet:
         print(f"reanalyze: starting {n} local worker process(es)", file=sys.stderr)
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,

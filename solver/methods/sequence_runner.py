@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rodforce.errors import InputError
+from rodforce.errors import SOLVE_FAILURES, InputError
 from rodforce.solver.methods.sequence import (
     MAX_POOLED_FORCES,
     Deadline,
@@ -159,7 +159,7 @@ def plan_chunks(problems: Iterable[Problem | Exception], n: int, tracking: Track
             return None
         try:
             grid = grid_for_problem(p)
-        except (InputError, ArithmeticError, ValueError):
+        except SOLVE_FAILURES:  # InputError is a ValueError
             continue
         if spans[1][0] < i:
             return None

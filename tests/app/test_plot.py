@@ -1,4 +1,4 @@
-"""app/plot.py: the frame picture is drawn, non-trivial, with the forces on it."""
+"""app/plot/: the frame picture is drawn, non-trivial, with the forces on it."""
 
 from __future__ import annotations
 

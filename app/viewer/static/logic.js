@@ -2,12 +2,12 @@
 // every function can be unit-tested with `node` (tests/app/test_pages.py runs them) and
 // the drawing code in viewer.js stays a thin layer over these results.
 //
-// Conventions are those of the API and of `rodforce plot` (app/plot.py): millimetres and
+// Conventions are those of the API and of `rodforce plot` (app/plot/): millimetres and
 // millinewtons, arclength s measured from the distal tip, a force is the push of the
 // surroundings on the instrument (so its arrow points at the contact), one colour per
 // track id from the Okabe-Ito palette.
 
-/** Okabe & Ito's colour-blind-safe palette, in the order app/plot.py uses (yellow and
+/** Okabe & Ito's colour-blind-safe palette, in the order app/plot/common.py uses (yellow and
  * black last: the least legible on white). Track ids start at 1. */
 export const OKABE_ITO = ["#E69F00", "#56B4E9", "#009E73", "#D55E00", "#0072B2", "#CC79A7",
   "#F0E442", "#000000"];
@@ -15,7 +15,7 @@ export const UNTRACKED_COLOR = "#808080";
 /** Single-frame forces: matplotlib's tab:red, as in `rodforce plot`. */
 export const FORCE_COLOR = "#d62728";
 /** Longest arrow as a fraction of the drawing's span, and the shortest drawn (an 8 mN
- * force beside a 500 mN one would otherwise be a dot): the values of app/plot.py. */
+ * force beside a 500 mN one would otherwise be a dot): the values of app/plot/. */
 export const ARROW_FRACTION = 0.22;
 export const MIN_ARROW_FRACTION = 0.035;
 /** Frame rate assumed for a sequence without times (fluoroscopy's usual 15 frames/s). */
