@@ -123,7 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--largest-frames", type=int, default=80)
     ap.add_argument("--long-frames", type=int, default=10_000)
+    ap.add_argument("--runs", default="largest,long", help="which runs (largest, long)")
     args = ap.parse_args(argv)
+    runs = set(args.runs.split(","))
     n_large = 70 if args.quick else args.largest_frames
     n_long = 1500 if args.quick else args.long_frames
     W = MAX_WINDOW_FRAMES
@@ -132,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| run | window | grid | frames | RSS before MiB | peak MiB | rise MiB | "
           "fallbacks | errors | p50 ms/frame |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for dim, scenario in ((2, "held_pushed"), (3, "3d")):
+    for dim, scenario in ((2, "held_pushed"), (3, "3d")) if "largest" in runs else ():
         step, M = finest_grid_mm(dim, W)
         # a fresh server per run: its peak (VmHWM) is this stream's
         with Server() as srv:
@@ -142,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| largest {dim}D, 3 forces | {W} | {step} mm ({M}) | {r['frames']} | "
               f"{r['rss_before_MiB']:.0f} | {r['peak_MiB']:.0f} | {r['rise_MiB']:.0f} | "
               f"{r['fallbacks']} | {r['errors']} | {r['ms_p50']:.0f} |", flush=True)
+    if "long" not in runs:
+        return 0
     with Server() as srv:
         r = run_stream(srv, "held_pushed", n_long, {"window_frames": 8, "causal": True},
                        None, None, sample_every=500)
