@@ -183,6 +183,8 @@ def test_a_window_too_large_to_hold_is_refused_naming_the_setting(three):
         SequenceRunner(Tracking(window_frames=64)).solve(fine)
     assert exc.value.field == "tracking.window_frames"
     assert "MiB" in exc.value.problem
+    with pytest.raises(InputError):
+        SequenceRunner(Tracking(window_frames=64, causal=True)).solve(fine)
     out = SequenceRunner(Tracking(window_frames=64, causal=True)).push(fine[0])
     assert isinstance(out.error, InputError)
     # the limit is what a window of the largest size may hold
