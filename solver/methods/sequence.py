@@ -236,7 +236,8 @@ def _three_force_path(frames: list[FrameData], pair: np.ndarray, reach: list[int
     exact path, so the window cost never rises). The pair moves are there because two
     forces whose magnitudes trade against each other only move together."""
     W = len(frames)
-    third = best_path([f.third_costs(*pair[n]) for n, f in enumerate(frames)], reach)
+    third = best_path(_per_frame(frames, lambda n, f: f.third_costs(*pair[n]), deadline),
+                      reach)
     path = np.sort(np.hstack([pair, third.supports]), axis=1)
     full = third.frame_costs
     for _ in range(THREE_FORCE_SWEEPS):
@@ -244,15 +245,18 @@ def _three_force_path(frames: list[FrameData], pair: np.ndarray, reach: list[int
         for k in range(3):  # one force's path given the other two
             deadline.check()
             rest = np.delete(path, k, axis=1)
-            p = best_path([f.third_costs(*rest[n]) for n, f in enumerate(frames)], reach)
+            third_given = _per_frame(
+                frames, lambda n, f, rest=rest: f.third_costs(*rest[n]), deadline)
+            p = best_path(third_given, reach)
             if p.cost < float(np.sum(full)) - 1e-9:
                 path = np.sort(np.hstack([rest, p.supports]), axis=1)
                 full, moved = p.frame_costs, True
         for k in range(3):  # two forces' paths given the third: they move together
             deadline.check()
             keep = path[:, k]
-            p = best_path([f.pair_costs_given(int(keep[n])) for n, f in enumerate(frames)],
-                          reach)
+            pairs_given = _per_frame(
+                frames, lambda n, f, keep=keep: f.pair_costs_given(int(keep[n])), deadline)
+            p = best_path(pairs_given, reach)
             if p.cost < float(np.sum(full)) - 1e-9:
                 path = np.sort(np.hstack([keep[:, None], p.supports]), axis=1)
                 full, moved = p.frame_costs, True
@@ -261,6 +265,16 @@ def _three_force_path(frames: list[FrameData], pair: np.ndarray, reach: list[int
     if path.shape != (W, 3):
         raise RuntimeError(f"three-force path of shape {path.shape}, expected ({W}, 3)")
     return path, full
+
+
+def _per_frame(frames: list[FrameData], cost, deadline: Deadline) -> list[np.ndarray]:
+    """``cost(n, frame)`` of every window frame, the deadline checked between frames (a
+    frame's pair costs given a third force are an enumeration over all pairs)."""
+    out = []
+    for n, f in enumerate(frames):
+        deadline.check()
+        out.append(cost(n, f))
+    return out
 
 
 def _cost(fd: FrameData, support: np.ndarray, full: float, K: int) -> float:
