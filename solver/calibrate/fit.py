@@ -2,14 +2,16 @@
 
 On each frame's current shape the bending vectors ``b_f`` are known from the loads, the
 profile's bounded least squares (:mod:`.profiles`) gives ``θ``, and each frame's model
-shape ``p_f = N_f ν_f + X_f θ`` (anchor terms fitted to the data) becomes the next
-linearization, with its own arclength (:meth:`.frames.FrameSystem.with_arclength`), until
-the parameters stop moving. Frames are weighted by ``1/σ_f``, the noise of their own
-residual (at least the resolution floor of 0.01 mm): a frame that the model fits worse
-counts less. When the parameters start to step back and forth, the shape updates are
-halved (:data:`DAMPED`). The soft tip's length is searched outside the fixed point
-(:func:`soft_tip_fit`). ``centerline.order: auto`` is decided per frame by fitting both
-orientations.
+shape ``p_f = N_f ν_f + X_f θ`` (anchor terms fitted to the data), plus its residual
+smoothed over 20 mm (:func:`linearization_target`), becomes the next linearization, with
+its own arclength (:meth:`.frames.FrameSystem.with_arclength`), until
+the parameters stop moving. Frames are weighted by ``1/σ_f``, the model-free noise seen in
+their points (at least the resolution floor of 0.01 mm; weights from each frame's own
+residual let a frame the iteration ran away with weigh nothing). A step that makes the
+fit worse is taken back and halved; when the parameters start to step back and forth,
+the shape updates are halved (:data:`DAMPED`).
+The soft tip's length is searched outside the fixed point (:func:`soft_tip_fit`).
+``centerline.order: auto`` is decided per frame by fitting both orientations.
 """
 
 from __future__ import annotations
@@ -27,19 +29,23 @@ from rodforce.solver.calibrate.profiles import (
     SoftTipProfile,
 )
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
+from rodforce.solver.model.preprocess import smooth
 from rodforce.solver.problem import Anchor, Smoothing
 
 PARAM_RTOL = 1e-7
 """Convergence: no compliance parameter moves by more than this relative amount..."""
 L_TOL_MM = 1e-3
 """...and the tip length by no more than this (mm)."""
+RESIDUAL_WINDOW_MM = 20.0
+"""Window (mm) of the residual's smoothing in :func:`linearization_target`."""
 SEARCH_MM = 2.0
 """Half-width of the tip length's search bracket around its first guess (mm)."""
 SEARCH_TOL_MM = 0.02
 MAX_SHIFTS = 20
-MISFIT_RATIO = 10.0
-"""A frame whose residual per coordinate exceeds this many times its points' noise is not
-re-linearized on its model shape."""
+MERIT_GROWTH = 1.25
+"""A re-linearization whose weighted residual exceeds the best so far by this factor is
+taken back (the residual of a good fixed point moves by a few per cent)."""
+MIN_STEP = 1.0 / 64
 DAMPED = 0.5
 """Once the parameters step back and forth, each new linearization goes this far from the
 last toward the model's shape (on soft, strongly bent wires the plain fixed-point map
@@ -67,7 +73,9 @@ class FixedPoint:
     residuals : list of ndarray, each (n*d,)
         Measured minus model positions (mm).
     sigmas : list of float
-        Each frame's noise per coordinate from its residual (mm), at least the floor.
+        Each frame's weight ``1/σ_f`` (mm): the noise seen in its points.
+    noise : list of float
+        Each frame's residual per coordinate (mm), at least the floor.
     iterations : int
     converged : bool
     """
@@ -80,12 +88,11 @@ class FixedPoint:
     sigmas: list[float]
     iterations: int
     converged: bool
+    noise: list[float] | None = None
 
     def next_systems(self) -> tuple[list[FrameSystem], list]:
-        """The frames and linearizations on the fitted shapes: a warm start."""
-        systems = [s.with_arclength(p) for s, p in zip(self.systems, self.fitted, strict=True)]
-        return systems, [s.model.relinearize(p) for s, p in zip(systems, self.fitted,
-                                                                strict=True)]
+        """The frames and linearizations of the next step: a warm start."""
+        return _toward(self, 1.0)
 
 
 def frame_sigma(system: FrameSystem, residual: np.ndarray, n_params: float) -> float:
@@ -99,54 +106,90 @@ def fixed_point(systems: list[FrameSystem], profile, iterations: int = 30,
     """Solve ``profile`` on every frame, re-linearized to a fixed point (module docstring).
 
     ``start``: linearizations to begin from (default the smoothed curves); ``sigmas``:
-    hold each frame's noise at these (mm) instead of updating it from the residuals.
+    each frame's weight ``1/σ_f`` (mm; default :func:`point_noise`).
+
+    A re-linearization whose fit is worse than the best so far by :data:`MERIT_GROWTH`
+    is taken back and the step toward the model's shapes halved (down to
+    :data:`MIN_STEP`); once the parameters step back and forth, steps stay at most
+    :data:`DAMPED`.
     """
-    held = sigmas is not None
     if sigmas is None:
-        sigmas = [max(s.cl.noise_sigma_mm, SIGMA_FLOOR_MM) for s in systems]
+        sigmas = point_noise(systems)
     lins = start or [s.model.first_linearization() for s in systems]
-    prev: Estimate | None = None
+    acc: FixedPoint | None = None
+    best = np.inf
     last_step: np.ndarray | None = None
-    alpha = 1.0
-    converged = False
+    alpha, cap = 1.0, 1.0
     it = 0
     for it in range(1, max(iterations, 1) + 1):
-        states = []
-        for s, lin, sg in zip(systems, lins, sigmas, strict=True):
-            y, off = s.data(lin)
-            states.append(FrameState(s, lin, s.bending(lin), y, off, 1.0 / sg))
-        est = profile.solve(states, prev)
-        fitted = [s.predict(X, est.theta, st.off) for s, X, st in
-                  zip(systems, est.designs, states, strict=True)]
-        residuals = [s.model.y - p.reshape(-1) for s, p in zip(systems, fitted, strict=True)]
-        if not held:
-            share = len(est.params) / len(systems)
-            sigmas = [frame_sigma(s, r, share) for s, r in zip(systems, residuals, strict=True)]
-        converged = prev is not None and _settled(prev, est)
-        if converged or it == iterations:
+        fp = _solve(systems, lins, sigmas, profile, None if acc is None else acc.estimate, it)
+        merit = weighted_rss(fp, sigmas)
+        if acc is not None and merit > MERIT_GROWTH * best:
+            # The shapes moved the fit away from the data (a strongly bent soft wire: the
+            # plain map ran off to a rigid body): go back, take half the step.
+            alpha /= 2
+            if alpha < MIN_STEP:
+                break
+            systems, lins = _toward(acc, alpha)
+            continue
+        fp.converged = acc is not None and _settled(acc.estimate, fp.estimate)
+        if acc is not None:
+            step = fp.estimate.params - acc.estimate.params
+            if last_step is not None and np.nansum(step * last_step) < 0:
+                cap = DAMPED  # the parameters turned back: the map overshoots
+            last_step = step
+        acc, best = fp, min(best, merit)
+        if fp.converged or it == iterations:
             break
-        step = est.params - prev.params if prev is not None else None
-        if step is not None and last_step is not None and np.nansum(step * last_step) < 0:
-            alpha = DAMPED  # the parameters turned back: the map overshoots, halve its steps
-        last_step = step
-        shapes = [lin.points + alpha * (p - lin.points) for lin, p in
-                  zip(lins, fitted, strict=True)]
-        # A frame the profile cannot fit (a wrong load, or a profile of the wrong kind)
-        # stays linearized on its smoothed points: its model shape is no better guess of
-        # the true one, and re-linearizing on it diverged (a 247 mm residual).
-        far = [_misfit(s, r) for s, r in zip(systems, residuals, strict=True)]
-        systems = [s if bad else s.with_arclength(p)
-                   for s, p, bad in zip(systems, shapes, far, strict=True)]
-        lins = [s.model.first_linearization() if bad else s.model.relinearize(p)
-                for s, p, bad in zip(systems, shapes, far, strict=True)]
-        prev = est
-    return FixedPoint(systems, states, est, fitted, residuals, sigmas, it, converged)
+        alpha = min(cap, 2 * alpha)
+        systems, lins = _toward(acc, alpha)
+    acc.iterations = it
+    share = len(acc.estimate.params) / len(acc.systems)
+    acc.noise = [frame_sigma(s, r, share) for s, r in zip(acc.systems, acc.residuals,
+                                                          strict=True)]
+    return acc
 
 
-def _misfit(system: FrameSystem, residual: np.ndarray) -> bool:
-    """Whether a frame's residual is beyond :data:`MISFIT_RATIO` times its points' noise."""
-    noise = max(float(system.cl.noise_sigma_mm), SIGMA_FLOOR_MM)
-    return float(np.sqrt(np.mean(residual**2))) > MISFIT_RATIO * noise
+def point_noise(systems: list[FrameSystem]) -> list[float]:
+    """Each frame's model-free point noise (mm), at least the resolution floor: the
+    frames' weights ``1/σ_f``."""
+    return [max(float(s.cl.noise_sigma_mm), SIGMA_FLOOR_MM) for s in systems]
+
+
+def _solve(systems, lins, sigmas, profile, prev, it) -> FixedPoint:
+    states = []
+    for s, lin, sg in zip(systems, lins, sigmas, strict=True):
+        y, off = s.data(lin)
+        states.append(FrameState(s, lin, s.bending(lin), y, off, 1.0 / sg))
+    est = profile.solve(states, prev)
+    fitted = [s.predict(X, est.theta, st.off) for s, X, st in
+              zip(systems, est.designs, states, strict=True)]
+    residuals = [s.model.y - p.reshape(-1) for s, p in zip(systems, fitted, strict=True)]
+    return FixedPoint(list(systems), states, est, fitted, residuals, list(sigmas), it, False)
+
+
+def linearization_target(system: FrameSystem, fitted: np.ndarray) -> np.ndarray:
+    """The shape (n, d) the next linearization is built on: the model's shape plus its
+    residual smoothed over :data:`RESIDUAL_WINDOW_MM`, ``p + S(y − p)``.
+
+    The model's own shape is free of noise, but along a mode that reproduces itself
+    through the loads' moment arms (two opposed dead loads on a soft wire) it drifts away
+    from the data: the fit's residual grew 0.106 → 0.135 mm per coordinate over the
+    iterations and the estimate scattered 6× more than at this shape (0.35 % against
+    0.058 %, 20 noise draws). The smoothed residual pins the shape to the data on the
+    scale of the bends and passes little noise (≈ σ √(4/W) per coordinate).
+    """
+    r = system.model.y.reshape(system.n, system.dim) - fitted
+    return fitted + smooth(r, Smoothing(window_mm=RESIDUAL_WINDOW_MM))
+
+
+def _toward(fp: FixedPoint, alpha: float) -> tuple[list[FrameSystem], list]:
+    """Frames and linearizations a step ``alpha`` from ``fp``'s toward its next
+    linearization shapes (:func:`linearization_target`)."""
+    shapes = [st.lin.points + alpha * (linearization_target(s, p) - st.lin.points)
+              for st, s, p in zip(fp.states, fp.systems, fp.fitted, strict=True)]
+    systems = [s.with_arclength(p) for s, p in zip(fp.systems, shapes, strict=True)]
+    return systems, [s.model.relinearize(p) for s, p in zip(systems, shapes, strict=True)]
 
 
 def weighted_rss(fp: FixedPoint, sigmas: list[float]) -> float:
@@ -159,15 +202,15 @@ def soft_tip_fit(systems: list[FrameSystem], profile: SoftTipProfile,
     """The soft tip: its length by the profile likelihood with the whole fit inside.
 
     A length's residual is taken at its own fixed point (the compliances solved and the
-    model re-linearized with the length held), with every frame's noise held at that of
-    the fit at the first guess, so that lengths compare on one scale. The first guess is
+    model re-linearized with the length held), every frame weighted by its points' noise,
+    so that lengths compare on one scale. The first guess is
     the best length on the smoothed curves (a 0.5 mm grid over the range); golden-section
     search within ±2 mm of it (the bracket moved while the best lies at its edge), to
     0.02 mm. Searching the length on each linearization instead let length and shape
     follow each other: on simulated soft tips it drifted 3 mm over 30 re-linearizations.
     """
     first = [s.model.first_linearization() for s in systems]
-    sig0 = [max(s.cl.noise_sigma_mm, SIGMA_FLOOR_MM) for s in systems]
+    sig0 = point_noise(systems)
     states = []
     for s, lin, sg in zip(systems, first, sig0, strict=True):
         y, off = s.data(lin)
@@ -198,7 +241,7 @@ def soft_tip_fit(systems: list[FrameSystem], profile: SoftTipProfile,
             break
     if f(L) > tried[L0]:
         L = L0
-    fp = fixed_point(warm[0], profile.at(L), iterations, start=warm[1])
+    fp = fixed_point(warm[0], profile.at(L), iterations, start=warm[1], sigmas=sig)
     fp.estimate.info["searched"] = (np.array(sorted(tried)),
                                     np.array([tried[k] for k in sorted(tried)]), sig)
     return fp

@@ -1,26 +1,35 @@
 """How sure the calibration is: the covariance of the profile's parameters at the fixed point.
 
-At the fixed point the estimate solves ``X̃ᵀ W (ỹ − X̃ θ) = 0`` with ``X̃ = Π X(p̂)`` built on
-the model's own shape ``p̂``, which moves with the data too. A perturbation ``ε`` of the
-points moves ``θ`` by ``δθ``, the anchor terms by ``δν`` and the shape by ``q = X δθ + K q
-+ N δν``, where ``K = ∂(X(p) θ)/∂p`` is how the loads' moment arms and tangents follow the
-shape (a rotation of the shape turns a dead load's arm). Eliminating ``δν`` (``Π``: off
-the anchor terms, ``QQᵀ = 1 − Π``):
+Three parts, each measured against repeated noise draws on simulated wires:
 
-    q = (I − ΠK)⁻¹ (X̃ δθ + QQᵀε),
-    A δθ = Σ_f w_f² (X̃_fᵀ − C_f Q_fᵀ) ε_f,   A = Σ_f w_f² X̃_fᵀ (X̃_f + K_f Z_f),
-    C_f = X̃_fᵀ K_f (I − Π_f K_f)⁻¹ Q_f,     Z_f = (I − Π_f K_f)⁻¹ X̃_f,
+- **the least-squares covariance** ``V = s² A⁻¹``, ``A = Σ_f X̃_fᵀX̃_f/σ_f² (+ λDᵀD)``
+  (``X̃_f = Π_f X_f`` off the anchor terms; the soft tip's length enters through its column
+  ``∂p/∂L`` as a third parameter; for a table Wahba's Bayesian form with the penalty), ``s²``
+  the weighted residual's Birge ratio;
+- **where along the wire the loads sit**: arclength is counted from the smoothed curve's
+  first point, which the Savitzky–Golay end fit misplaces along the wire by
+  ``tip_factor · σ`` (0.07–0.09 mm at 0.1 mm noise; :func:`.frames.tip_factor`), sliding
+  every load of the frame against the nodes; ``V += Σ_f sd_f² u_f u_fᵀ`` with
+  ``u_f = A⁻¹ X̃_fᵀ (∂p/∂δ)/σ_f²`` the estimate's response to that slide. On a 3-frame
+  uniform wire (40 draws) the standard deviation predicted was 0.108 %, observed 0.106 %;
+  without the slide 0.05 %;
+- **correlated residuals** (smooth segmentation error) widen each parameter's variance by
+  the Newey–West (Bartlett, 20 mm) factor of its scores on the residual's part normal to the
+  wire over their white (HC0) variance, never narrowing it (as the force fit's
+  ``correlation_factor``).
 
-so ``Var θ = s² A⁻¹ (Σ_f w_f² (X̃_fᵀX̃_f + C_f C_fᵀ) + λDᵀD) A⁻ᵀ`` for white noise of
-``σ_f = 1/w_f`` (``s²`` the weighted residual's Birge ratio; ``λDᵀD`` the ``table``
-penalty, as in Wahba's Bayesian interval). The plain ``σ² (X̃ᵀX̃)⁻¹`` is 1.5–1.9× too small
-in standard deviation on simulated 20–77° bends. ``K`` is applied matrix-free (finite
-differences of ``J²(c b)`` on the shape) and ``(I − ΠK)⁻¹`` by GMRES. Nonlinear parameters
-(the soft tip's length) enter through their columns ``∂p/∂L`` as if linear.
-
-Correlated residuals (smooth segmentation error) widen each parameter's variance by the
-Newey–West (Bartlett, 20 mm) factor of its scores ``X̃_iᵀ r_i`` over their white (HC0)
-variance, never narrowing it (as the force fit's ``correlation_factor``).
+- **the fixed point's own response**: one re-linearization maps the parameters ``θ`` to
+  ``θ' = T(θ, y)``; at the fixed point ``dθ = (I − R)⁻¹ (∂T/∂y) dy`` with ``R = ∂T/∂θ``,
+  and the noise moves ``T`` not only through the solve (the terms above) but through the
+  shape the next solve is built on, chiefly by turning it against the dead loads (the part
+  the anchor terms absorb, ``Q_fᵀ y_f``: ``V += s² Σ_f σ_f² D_f D_fᵀ``,
+  ``D_f = ∂T/∂(Q_fᵀ y_f)``). ``R`` and ``D_f`` are taken by finite differences of the
+  iteration itself (:func:`iteration_jacobians`); ``(I − R)⁻¹``'s eigenvalues are capped
+  at a response of 20×. On simulated wires ``R`` was −0.15 to 0.1: a few per cent either
+  way. Not counted: the noise that reaches the next linearization through the smoothed
+  residual (:func:`rodforce.solver.calibrate.fit.linearization_target`); on a wire with two
+  opposed loads the intervals came out 1.5× wider than the scatter of 20 draws (0.090 %
+  against 0.058 %), on the 3-frame wire above they matched (0.108 % against 0.106 %).
 """
 
 from __future__ import annotations
@@ -29,11 +38,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rodforce.solver.calibrate.fit import FixedPoint
+from rodforce.solver.calibrate.fit import FixedPoint, linearization_target
+from rodforce.solver.calibrate.profiles import FrameState
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
 from rodforce.solver.uncertainty.intervals import CORRELATION_LAG_MM
 
 Z95 = 1.959963984540054
+FD_RELATIVE = 1e-4
+"""Relative step of the parameters' finite differences."""
+FD_STEP_MM = 1e-3
+"""Largest node displacement of the shapes' finite-difference steps (mm)."""
+MAX_RATE = 0.95
 
 
 @dataclass
@@ -55,6 +70,9 @@ class Covariance:
     birge: float
     correlation: np.ndarray
     V_white: np.ndarray | None = None
+    rate: float = 0.0
+    """The re-linearization's contraction rate at the fixed point (largest |eigenvalue| of
+    ``R``); near 1 the estimate follows the noise far more than one solve does."""
 
     def inflation(self) -> np.ndarray:
         """Per parameter, ``V / V_white`` (≥ 1): what the tip's slide and correlated
@@ -111,10 +129,16 @@ def covariance(fp: FixedPoint, profile) -> Covariance:
     birge = rss_w / max(rows - k, 1)
     Ai = np.linalg.pinv(A)
     V = birge * Ai @ B @ Ai.T
-    white = V.copy()
+    R, D = iteration_jacobians(fp, profile)
+    R, D = R[np.ix_(idx, idx)], [d[idx] for d in D]
+    for d, st in zip(D, fp.states, strict=True):  # the noise that moves the anchor terms
+        V += birge * np.outer(d, d) if d.ndim == 1 else birge * (d @ d.T) / st.w**2
     for g, sd in slides:  # where along the wire the loads sit: the tip's smoothing error
         u = Ai @ g
         V += sd**2 * np.outer(u, u)
+    M, rate = _feedback(R)
+    V = M @ V @ M.T
+    white = birge * M @ Ai @ B @ Ai.T @ M.T
     Hi = Ai
     v_nw = np.diag(Hi @ meat_nw @ Hi.T)
     v_0 = np.diag(Hi @ meat_0 @ Hi.T)
@@ -127,7 +151,74 @@ def covariance(fp: FixedPoint, profile) -> Covariance:
     corr[idx] = factor
     full_white = np.full((n_par, n_par), np.nan)
     full_white[np.ix_(idx, idx)] = white
-    return Covariance(full, float(birge), corr, full_white)
+    return Covariance(full, float(birge), corr, full_white, rate)
+
+
+def iteration_jacobians(fp: FixedPoint, profile) -> tuple[np.ndarray, list[np.ndarray]]:
+    """How one re-linearization moves the parameters at the fixed point.
+
+    Returns ``R`` (n_par, n_par), ``∂θ'/∂θ`` (rows and columns of nonlinear parameters,
+    the soft tip's length, zero: it is searched outside the fixed point), and per frame
+    ``D_f`` (n_par, q_f), ``∂θ'/∂(Q_fᵀ y_f)``: how the part of the noise the anchor terms
+    absorb moves the parameters by moving the shape the next solve is built on (it turns
+    the shape against the dead loads). By forward differences of the iteration itself
+    (model shapes, arclength rescaled, re-linearized, solved again with everything else
+    held), on the shapes the iteration linearizes on (:func:`.fit.linearization_target`).
+    """
+    est = fp.estimate
+    theta = est.theta
+    n_par, P = len(est.params), len(theta)
+
+    def solved(targets) -> np.ndarray:
+        states = []
+        for s, st, p in zip(fp.systems, fp.states, targets, strict=True):
+            s2 = s.with_arclength(p)
+            lin = s2.model.relinearize(p)
+            y, off = s2.data(lin)
+            states.append(FrameState(s2, lin, s2.bending(lin), y, off, st.w))
+        return profile.resolve(states, est)
+
+    base = [linearization_target(s, p) for s, p in zip(fp.systems, fp.fitted, strict=True)]
+    ref = solved(base)
+    R = np.zeros((n_par, n_par))
+    for j in range(P):
+        if not est.informed[j]:
+            continue
+        h = FD_RELATIVE * max(abs(theta[j]), 1e-12)
+        th = theta.copy()
+        th[j] += h
+        targets = [linearization_target(s, s.predict(X, th, st.off)) for s, X, st in
+                   zip(fp.systems, est.designs, fp.states, strict=True)]
+        R[:P, j] = (solved(targets) - ref) / h
+    D = []
+    for f, s in enumerate(fp.systems):
+        Q = s.model.Q
+        d = np.zeros((n_par, Q.shape[1]))
+        for j in range(Q.shape[1]):
+            # the data move along Q_j: the anchor terms follow, the fitted shape and its
+            # target move by as much, the projected data not at all
+            h = FD_STEP_MM / max(float(np.abs(Q[:, j]).max()), 1e-300)
+            targets = list(base)
+            targets[f] = targets[f] + h * Q[:, j].reshape(s.n, s.dim)
+            d[:P, j] = (solved(targets) - ref) / h
+        D.append(d)
+    R[~np.isfinite(R)] = 0.0
+    return R, D
+
+
+def _feedback(R: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(I − R)⁻¹`` (the fixed point's response to what moves one solve) and the
+    contraction rate; eigenvalues are capped at :data:`MAX_RATE` (a response of 20×)."""
+    if R.size == 0:
+        return np.eye(len(R)), 0.0
+    lam, vec = np.linalg.eig(R)
+    rate = float(np.max(np.abs(lam)))
+    capped = np.where(lam.real > MAX_RATE, MAX_RATE + 1j * lam.imag, lam)
+    try:
+        M = (vec @ np.diag(1.0 / (1.0 - capped)) @ np.linalg.inv(vec)).real
+    except np.linalg.LinAlgError:
+        M = np.linalg.pinv(np.eye(len(R)) - R)
+    return M, rate
 
 
 def tip_uncertainty_mm(system) -> float:

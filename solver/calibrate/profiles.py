@@ -14,10 +14,8 @@ anchor terms, ``w_f = 1/σ_f`` its noise, and the bounds those of a real instrum
   one node spacing so that the residual is continuous in ``L``). ``L`` enters nonlinearly:
   it is found by its profile likelihood, the two-parameter solve inside a search over a
   0.5 mm grid refined by golden section.
-- ``table``: ``φ_j`` the piecewise-linear hats of a grid; ``D`` second differences of
-  ``c/c_ref`` per (100 mm)², ``λ`` by an information criterion unless given.
-  Nodes no load reaches (none distal to the hat) carry no information: they are left out
-  of the solve and take the nearest informed node's value.
+- ``table``: ``φ_j`` the piecewise-linear hats of a grid, with a smoothness penalty
+  (:mod:`.table`).
 """
 
 from __future__ import annotations
@@ -38,9 +36,6 @@ L_STEP_MM = 0.5
 GOLDEN_TOL_MM = 1e-3
 CURVE_STEP_MM = 0.25
 """Grid of the tip length's profile likelihood (its interval)."""
-DEFAULT_GRID_MM = 10.0
-PENALTY_LENGTH_MM = 100.0
-LAMBDAS = np.logspace(-8.0, 4.0, 49)
 
 
 @dataclass
@@ -137,6 +132,12 @@ class ConstantProfile:
         return Estimate(theta, designs, [np.zeros((len(d), 0)) for d in designs],
                         np.linalg.norm(A, axis=0) > 0)
 
+    def resolve(self, states: list[FrameState], est: Estimate) -> np.ndarray:
+        """θ (P,) on other linearizations, everything else as in ``est`` (for
+        :func:`.intervals.iteration_jacobians`)."""
+        designs = [st.design(self.basis(st.system.s)) for st in states]
+        return bounded_lsq(*stacked(states, designs))
+
     def compliance(self, s: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``c`` (m,) at ``s`` (m,) and its gradient (m, P + E) in the parameters."""
         return np.full(len(s), params[0]), np.ones((len(s), 1))
@@ -217,6 +218,10 @@ class SoftTipProfile:
             var = np.stack([G[:, 1, 1] / det, G[:, 0, 0] / det], 1)
         return {"L_mm": grid, "rss": rss, "theta": theta, "var": var}
 
+    def resolve(self, states: list[FrameState], est: Estimate) -> np.ndarray:
+        """``(c_tip, c_body)`` on other linearizations at ``est``'s tip length."""
+        return self._profile(states, *self._ones(states), np.array([est.info["L_mm"]]))[1][0]
+
     def residual_at(self, states: list[FrameState], L: float) -> float:
         """The weighted residual with both compliances at their best for tip length L."""
         return float(self._profile(states, *self._ones(states), np.array([L]))[0][0])
@@ -270,6 +275,9 @@ class FixedTip:
     def solve(self, states: list[FrameState], prev: Estimate | None) -> Estimate:
         return self.parent.solve_at(states, self.L)
 
+    def resolve(self, states: list[FrameState], est: Estimate) -> np.ndarray:
+        return self.parent.resolve(states, est)
+
 
 def _two_param_bounded(G: np.ndarray, g: np.ndarray, yy: float
                        ) -> tuple[np.ndarray, np.ndarray]:
@@ -315,93 +323,3 @@ def _golden(f, a: float, b: float, tol: float) -> float:
             d = a + r * (b - a)
             fd = f(d)
     return 0.5 * (a + b)
-
-
-class TableProfile:
-    """``c(s) = Σ_j θ_j hat_j(s)`` on a grid, with a smoothness penalty."""
-
-    kind = "table"
-
-    def __init__(self, spec: ProfileSpec, lengths_mm: list[float]):
-        if spec.grid_mm is not None:
-            self.grid = np.asarray(spec.grid_mm, dtype=float)
-        else:
-            top = max(lengths_mm)
-            self.grid = np.linspace(0.0, top, max(int(np.ceil(top / DEFAULT_GRID_MM)), 1) + 1)
-        self.smoothness = spec.smoothness
-        self.D = _second_differences(self.grid / PENALTY_LENGTH_MM)
-
-    def basis(self, s: np.ndarray, est: Estimate | None = None) -> np.ndarray:
-        s = np.clip(np.asarray(s, dtype=float), self.grid[0], self.grid[-1])
-        eye = np.eye(len(self.grid))
-        return np.stack([np.interp(s, self.grid, eye[j]) for j in range(len(self.grid))], 1)
-
-    def solve(self, states: list[FrameState], prev: Estimate | None) -> Estimate:
-        P = len(self.grid)
-        designs = [st.design(self.basis(st.system.s)) for st in states]
-        A, b = stacked(states, designs)
-        norms = np.linalg.norm(A, axis=0)
-        informed = norms > 1e-9 * max(float(norms.max()), 1e-300)
-        idx = np.flatnonzero(informed)
-        c_ref = float(bounded_lsq(A[:, idx].sum(1, keepdims=True), b)[0])
-        D = self.D[:, idx] / c_ref if len(idx) >= 3 else np.zeros((0, len(idx)))
-        lam = self.smoothness if self.smoothness is not None else _choose_lambda(A[:, idx], b, D)
-        scale = np.sqrt(np.trace(A[:, idx].T @ A[:, idx]) / max(np.trace(D.T @ D), 1e-300))
-        pen = np.sqrt(lam) * scale * D
-        theta = np.full(P, np.nan)
-        theta[idx] = bounded_lsq(A[:, idx], b, pen if len(pen) else None)
-        for j in np.flatnonzero(~informed):  # no load reaches: the nearest informed value
-            theta[j] = theta[idx[np.argmin(np.abs(idx - j))]]
-        full_pen = np.zeros((P, P))
-        if len(pen):
-            full_pen[np.ix_(idx, idx)] = pen.T @ pen
-        return Estimate(theta, designs, [np.zeros((len(d), 0)) for d in designs], informed,
-                        penalty=full_pen, info={"lambda": float(lam)})
-
-    def compliance(self, s: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        B = self.basis(s)
-        return B @ params, B
-
-
-def _second_differences(x: np.ndarray) -> np.ndarray:
-    """Rows (m−2, m) approximating ``f''`` on nodes ``x`` (m,), times √(mean spacing)."""
-    m = len(x)
-    D = np.zeros((max(m - 2, 0), m))
-    for j in range(1, m - 1):
-        h1, h2 = x[j] - x[j - 1], x[j + 1] - x[j]
-        D[j - 1, j - 1:j + 2] = [2 / (h1 * (h1 + h2)), -2 / (h1 * h2), 2 / (h2 * (h1 + h2))]
-    return D * np.sqrt(np.mean(np.diff(x))) if m > 2 else D
-
-
-def _choose_lambda(A: np.ndarray, b: np.ndarray, D: np.ndarray) -> float:
-    """The penalty weight (relative to the data's, see :meth:`TableProfile.solve`) that
-    minimizes ``rss + log(N) · edf``, the weighted residual (in units of the noise) plus
-    the Bayesian information criterion's price per effective parameter (``edf = tr S``).
-    Generalized cross-validation, whose price is ~2 per parameter, left ±20 % wiggles in
-    the tables of simulated uniform wires (the residuals' slight correlation along the
-    wire looks like signal to it)."""
-    if len(D) == 0:
-        return 0.0
-    H = A.T @ A
-    g = A.T @ b
-    R = D.T @ D
-    scale = np.trace(H) / max(np.trace(R), 1e-300)
-    price = np.log(max(len(b), 2))
-    best, best_lam = np.inf, 0.0
-    for lam in LAMBDAS:
-        M = H + lam * scale * R
-        x = np.linalg.solve(M, g)
-        r = b - A @ x
-        v = float(r @ r) + price * float(np.trace(np.linalg.solve(M, H)))
-        if v < best:
-            best, best_lam = v, float(lam)
-    return best_lam
-
-
-def make_profile(spec: ProfileSpec, lengths_mm: list[float]):
-    """The profile object of ``spec`` for frames of these lengths (mm)."""
-    if spec.kind == "soft_tip":
-        return SoftTipProfile(spec, lengths_mm)
-    if spec.kind == "table":
-        return TableProfile(spec, lengths_mm)
-    return ConstantProfile()

@@ -14,10 +14,11 @@ import time
 import numpy as np
 
 from rodforce.solver.calibrate.fit import FixedPoint, fixed_point, orient, rms_mm, soft_tip_fit
-from rodforce.solver.calibrate.inputs import CalibrationProblem
+from rodforce.solver.calibrate.inputs import CalibrationProblem, ProfileSpec
 from rodforce.solver.calibrate.intervals import Z95, Covariance, compliance_interval, covariance
-from rodforce.solver.calibrate.profiles import C_MIN, SoftTipProfile, make_profile
+from rodforce.solver.calibrate.profiles import C_MIN, ConstantProfile, SoftTipProfile
 from rodforce.solver.calibrate.result import Calibration, CalibrationFit, FrameFit, ProfileResult
+from rodforce.solver.calibrate.table import TableProfile
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
 
 STEP_MM = 1e-3
@@ -27,6 +28,9 @@ LOOSE_RATIO = 1.25
 POOR_FIT_RATIO = 3.0
 """A frame whose residual is this many times the noise seen in its points is flagged."""
 CORRELATION_NOTE = 2.0
+TIGHT_RADIUS_MM = 15.0
+"""A calibration frame bent tighter than this radius (mm) gets a warning: over ~3 % strain
+for a 0.035" wire, beyond the linear elastic range an EI describes."""
 UNSEEN_TIP_MM = 10.0
 """With no load nearer the tip than this, a soft tip shorter than the first load is
 invisible, and a soft-tip fit that finds none says so."""
@@ -65,8 +69,17 @@ def calibrate(problem: CalibrationProblem) -> Calibration:
     cov = covariance(fp, profile)
     result, warnings = _profile_result(profile, fp, cov, max(lengths))
     fit = _fit(problem, fp, cov, orders, sources)
-    warnings = notes + warnings + _fit_warnings(problem, fp, cov)
+    warnings = notes + warnings + _fit_warnings(problem, fp, cov) + _tight_bends(profile, fp)
     return Calibration(result, fit, warnings, (time.perf_counter() - t0) * 1e3)
+
+
+def make_profile(spec: ProfileSpec, lengths_mm: list[float]):
+    """The profile object of ``spec`` for frames of these lengths (mm)."""
+    if spec.kind == "soft_tip":
+        return SoftTipProfile(spec, lengths_mm)
+    if spec.kind == "table":
+        return TableProfile(spec, lengths_mm)
+    return ConstantProfile()
 
 
 def _rows(profile, params: np.ndarray, length: float) -> np.ndarray:
@@ -233,7 +246,7 @@ def _span(s: np.ndarray) -> str:
 
 def _fit(problem, fp: FixedPoint, cov: Covariance, orders, sources) -> CalibrationFit:
     frames = []
-    for i, (s, p, r, sg) in enumerate(zip(fp.systems, fp.fitted, fp.residuals, fp.sigmas,
+    for i, (s, p, r, sg) in enumerate(zip(fp.systems, fp.fitted, fp.residuals, fp.noise,
                                           strict=True)):
         d = np.linalg.norm(r.reshape(-1, s.dim), axis=1)
         pos = np.stack([np.interp(s.s_loads, s.s, p[:, j]) for j in range(s.dim)], 1)
@@ -248,14 +261,30 @@ def _fit(problem, fp: FixedPoint, cov: Covariance, orders, sources) -> Calibrati
     dim = fp.systems[0].dim
     finite = cov.correlation[np.isfinite(cov.correlation)]
     return CalibrationFit(frames, rms_mm(allr, dim),
-                          float(np.sqrt(np.mean(np.square(fp.sigmas)))), cov.birge,
+                          float(np.sqrt(np.mean(np.square(fp.noise)))), cov.birge,
                           float(finite.max()) if len(finite) else 1.0, fp.iterations,
                           fp.converged)
 
 
+def _tight_bends(profile, fp: FixedPoint) -> list[str]:
+    """A warning naming the frames the model bends tighter than :data:`TIGHT_RADIUS_MM`."""
+    tight = []
+    for i, (st, s) in enumerate(zip(fp.states, fp.systems, strict=True)):
+        c = profile.basis(s.s, fp.estimate) @ fp.estimate.theta
+        kappa = c * np.linalg.norm(st.bend, axis=1)  # |p''| of the model, 1/mm
+        j = int(np.argmax(kappa))
+        if kappa[j] > 1.0 / TIGHT_RADIUS_MM:
+            tight.append(f"frames[{i}] (radius {1 / kappa[j]:.0f} mm at s = {s.s[j]:.0f} mm)")
+    if not tight:
+        return []
+    return [f"fit: {', '.join(tight)} bent tighter than a {TIGHT_RADIUS_MM:g} mm radius: over "
+            "~3 % strain for a 0.035\" wire, beyond the linear elastic range a stiffness "
+            "describes (a nitinol wire softens there): use smaller loads"]
+
+
 def _fit_warnings(problem, fp: FixedPoint, cov: Covariance) -> list[str]:
     out = []
-    for i, (s, sg) in enumerate(zip(fp.systems, fp.sigmas, strict=True)):
+    for i, (s, sg) in enumerate(zip(fp.systems, fp.noise, strict=True)):
         noise = max(float(s.cl.noise_sigma_mm), SIGMA_FLOOR_MM)
         if len(s.s_loads) == 0:
             out.append(f"frames[{i}]: no load, so it does not inform the stiffness (the wire "

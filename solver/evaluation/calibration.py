@@ -9,7 +9,9 @@ load cell's probe: fixed vectors) of 50–500 mN (log-uniform) at 5–140 mm fro
 at least 10 mm apart, pushing across the straight wire within ±30° of its normal; a
 held-back frame carries one or two contact loads (normal 50–500 mN, friction up to
 μ = 0.3), as in the force benchmarks. Shapes bending more than 60° or touching themselves
-are redrawn from the same generator, so a wire is a deterministic function of the seed.
+are redrawn from the same generator, so a wire is a deterministic function of the seed;
+calibration frames are also redrawn when they bend tighter than a 15 mm radius (a bench
+stays in the elastic range).
 """
 
 from __future__ import annotations
@@ -23,6 +25,10 @@ from rodforce.solver.evaluation.synthetic import Case, bend_angle_deg, self_cont
 from rodforce.solver.simulate.rod import PointLoad, Rod, Simulation, simulate
 
 LENGTH_MM = 200.0
+MIN_RADIUS_MM = 15.0
+"""Calibration frames bend the wire no tighter than this radius (mm): 3 % strain at the
+surface of a 0.035" wire, within superelastic nitinol's range (and the tightest the
+softest wires of the ranges allow under 50 mN at the tip)."""
 N_NODES = 532
 STEP_MM = 1e-3
 
@@ -71,9 +77,12 @@ def _log_uniform(rng: np.random.Generator, lo: float, hi: float, size=None):
     return np.exp(rng.uniform(np.log(lo), np.log(hi), size))
 
 
-def _accept(sim: Simulation, max_bend_deg: float) -> bool:
-    return (sim.converged and bend_angle_deg(sim.tangents) <= max_bend_deg
-            and not self_contact(sim.points_mm, sim.s_mm))
+def _accept(sim: Simulation, max_bend_deg: float, min_radius_mm: float = 0.0) -> bool:
+    if not (sim.converged and bend_angle_deg(sim.tangents) <= max_bend_deg
+            and not self_contact(sim.points_mm, sim.s_mm)):
+        return False
+    kappa = np.max(np.abs(np.asarray(sim.curvature_per_mm, dtype=float).reshape(len(sim.s_mm), -1)))
+    return min_radius_mm <= 0 or kappa <= 1.0 / min_radius_mm
 
 
 def _positions(rng, k: int, lo: float, hi: float, spacing: float = 10.0) -> np.ndarray:
@@ -83,7 +92,8 @@ def _positions(rng, k: int, lo: float, hi: float, spacing: float = 10.0) -> np.n
 
 def calibration_frame(rng: np.random.Generator, rod: Rod, *, s_range_mm=(5.0, 140.0),
                       force_range_mN=(50.0, 500.0), n_loads: int | None = None,
-                      max_bend_deg: float = 60.0, max_tries: int = 400) -> Simulation:
+                      max_bend_deg: float = 60.0, min_radius_mm: float = MIN_RADIUS_MM,
+                      max_tries: int = 2000) -> Simulation:
     """One frame with one or two dead loads (module docstring)."""
     for _ in range(max_tries):
         k = int(rng.integers(1, 3)) if n_loads is None else n_loads
@@ -93,7 +103,7 @@ def calibration_frame(rng: np.random.Generator, rod: Rod, *, s_range_mm=(5.0, 14
         loads = [PointLoad(float(si), "dead", force_mN=(float(m * np.cos(a)), float(m * np.sin(a))))
                  for si, m, a in zip(s, mag, ang, strict=True)]
         sim = simulate(rod, loads, N_NODES)
-        if _accept(sim, max_bend_deg):
+        if _accept(sim, max_bend_deg, min_radius_mm):
             return sim
     raise RuntimeError("no valid calibration frame; widen the ranges")
 
@@ -120,11 +130,12 @@ def make_wire(rng: np.random.Generator, kind: str = "uniform", n_frames: int = 3
               n_held_back: int = 2, ei_range_Nmm2=(150.0, 5000.0),
               tip_length_range_mm=(10.0, 60.0), tip_ratio_range=(0.05, 0.5),
               tip_loaded_frames: int = 2, s_range_mm=(5.0, 140.0),
-              force_range_mN=(50.0, 500.0)) -> Wire:
+              force_range_mN=(50.0, 500.0), tip_load_fraction: float = 1.0) -> Wire:
     """A wire with ``n_frames`` calibration frames and ``n_held_back`` contact frames.
 
     ``soft_tip``: at least ``tip_loaded_frames`` frames carry a load inside or distal
-    to the soft segment (the first ones drawn, with their loads within it).
+    to the soft segment (the first ones drawn, with their loads between 5 mm and
+    ``tip_load_fraction`` of the tip's length).
     """
     body = float(_log_uniform(rng, *ei_range_Nmm2))
     tip, L = body, 0.0
@@ -138,7 +149,7 @@ def make_wire(rng: np.random.Generator, kind: str = "uniform", n_frames: int = 3
     for i in range(n_frames):
         rng_s = s_range_mm
         if kind == "soft_tip" and i < tip_loaded_frames:
-            rng_s = (s_range_mm[0], max(L, s_range_mm[0] + 1.0))
+            rng_s = (s_range_mm[0], max(tip_load_fraction * L, s_range_mm[0] + 1.0))
         n_loads = 1 if rng_s[1] - rng_s[0] < 10.0 else None
         wire.frames.append(calibration_frame(rng, rod, s_range_mm=rng_s, n_loads=n_loads,
                                              force_range_mN=force_range_mN))

@@ -131,6 +131,16 @@ def test_known_clamp(uniform_wire):
     assert abs(cal.profile.bending_stiffness_Nmm2[0, 1] / uniform_wire.body_Nmm2 - 1) < 0.02
 
 
+def test_3d_frames():
+    rod = Rod(length_mm=200.0, bending_stiffness_Nmm2=700.0, dim=3)
+    sims = [simulate(rod, [PointLoad(s, "dead", force_mN=f) for s, f in loads])
+            for loads in ([(40.0, (0.0, 150.0, 60.0))],
+                          [(90.0, (0.0, -100.0, 250.0)), (20.0, (0.0, 80.0, 0.0))])]
+    cal = rodforce.calibrate(_frames(sims, np.random.default_rng(5)))
+    lo, hi = cal.profile.ci95_Nmm2[0, 1:]
+    assert lo <= 700.0 <= hi and abs(cal.profile.bending_stiffness_Nmm2[0, 1] / 700 - 1) < 0.01
+
+
 @pytest.mark.parametrize(("change", "field"), [
     (lambda f: f[1]["loads"][0].update(s_mm=250.0), "frames[1].loads[0].s_mm"),
     (lambda f: f[0]["loads"][0].update(s_mm=199.0), "frames[0].loads[0].s_mm"),
