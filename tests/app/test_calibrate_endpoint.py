@@ -138,3 +138,52 @@ def test_with_an_api_key_the_static_page_stays_open_and_the_route_needs_it(body)
         assert c.post("/v1/calibrate", json=body).status_code == 401
         r = c.post("/v1/calibrate", json=body, headers={"X-API-Key": "calib-key"})
         assert r.status_code == 200
+
+
+@pytest.mark.slow  # a live server and a browser
+def test_the_page_draws_the_example_in_a_browser(tmp_path):
+    """Headless Chromium on ``rodforce serve``: the example is calibrated and drawn (the
+    profile with its band, the frames' fit), with no console error and no request off
+    the host."""
+    import os
+    import shutil
+    import sys
+    from pathlib import Path
+
+    chromium = shutil.which("chromium")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    if chromium is None:
+        pytest.skip("Chromium is not installed")
+    from tests.helpers import live_server
+
+    env = {**os.environ, "RODFORCE_WORKERS": "1", "RODFORCE_LOG_LEVEL": "warning"}
+    env.pop("RODFORCE_API_KEY", None)
+
+    def argv(port: int) -> list[str]:
+        return [str(Path(sys.executable).parent / "rodforce"), "serve", "--host", "127.0.0.1",
+                "--port", str(port)]
+
+    with live_server(argv, env, tmp_path, tmp_path) as srv, sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+        page = browser.new_page()
+        errors, off_host = [], []
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+
+        def route(r):
+            if r.request.url.startswith(srv.base + "/") or r.request.url.startswith("data:"):
+                r.continue_()
+            else:
+                off_host.append(r.request.url)
+                r.abort()
+
+        page.route("**/*", route)
+        page.goto(srv.base + "/viewer/calibrate", wait_until="load")
+        page.click("#example")
+        page.wait_for_selector("#result:not([hidden])", timeout=60_000)
+        assert "soft tip" in page.inner_text("#title")
+        assert page.locator("#ei-plot .scatterlayer .trace").count() == 3
+        assert page.locator("#fit-plot .scatterlayer .trace").count() == 15  # 5 frames × 3
+        assert page.locator("#profile-table tbody tr").count() == 4
+        browser.close()
+    assert errors == [] and off_host == []
