@@ -19,6 +19,7 @@ from rodforce.app.calibration_schemas import solve as solve_calibration
 from rodforce.app.errors import ApiError
 from rodforce.app.routes import ERRORS, api_key_doc
 from rodforce.app.viewer import STATIC_DIR
+from rodforce.errors import SOLVE_FAILURES
 
 CALIBRATE_PAGE = STATIC_DIR / "calibrate.html"
 """The page (a static file, so that ``/static/calibrate.html`` serves it too: it stays open
@@ -37,7 +38,7 @@ def run_calibration(svc, body: CalibrateRequest) -> tuple[dict | None, ApiError 
         err = None
     except CalibrationRefused as exc:
         reply, err = None, errors.invalid(exc.errors)
-    except (ArithmeticError, RuntimeError, ValueError) as exc:
+    except SOLVE_FAILURES as exc:
         svc.log.warning("calibration failed", extra={"error": type(exc).__name__})
         reply, err = None, errors.invalid([{
             "field": "frames", "type": "solve_failed",

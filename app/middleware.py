@@ -32,7 +32,8 @@ from rodforce.app.errors import ApiError
 from rodforce.app.service import Service
 
 OPEN_PATHS = frozenset({"/", "/healthz", "/readyz", "/metrics", "/docs", "/docs/oauth2-redirect",
-                        "/redoc", "/openapi.json", "/viewer", "/favicon.ico"})
+                        "/redoc", "/openapi.json", "/viewer", "/viewer/calibrate",
+                        "/favicon.ico"})
 # The pages' own assets (scripts, styles, fonts) carry no data: open like the pages.
 OPEN_PREFIXES = ("/static/",)
 _REQUEST_ID_RE = re.compile(r"^[A-Za-z0-9._:-]{1,64}$")
