@@ -3,6 +3,11 @@
 Estimated forces are matched to true ones by position (Hungarian assignment on
 |s_est − s_true|); a true force left unmatched counts as missed (its whole
 magnitude is the magnitude error), an unmatched estimate as spurious.
+
+:func:`score_gated` / :func:`pool_gated` score as issue 22 states: the same assignment
+with a 15 mm gate (a pair farther apart counts as a miss and a spurious estimate), count
+right only when every true force is matched and no estimate is left over, coverage and
+interval width over matched forces.
 """
 
 from __future__ import annotations
@@ -183,3 +188,120 @@ def format_table(summaries: dict[str, Summary]) -> str:
             lines.append(f"| {name} | " + " | ".join(f"{v:.2f}" for v in row) + " |")
         lines.append("")
     return "\n".join(lines)
+
+
+GATE_MM = 15.0
+"""Issue 22's matching gate: an estimate pairs with a true force only within 15 mm."""
+
+
+@dataclass
+class GatedScore:
+    """One frame scored as issue 22 states ("How the figures are scored").
+
+    Estimates are matched one to one to the true forces by the Hungarian method on
+    |Δs|, a pair counting only within ``gate_mm``. Arrays have one entry per true
+    force (K,).
+
+    Attributes
+    ----------
+    true_magnitude_mN : ndarray (K,)
+    relative_error : ndarray (K,)
+        ``|‖F̂‖ − ‖F‖| / ‖F‖`` (fraction) of the matched estimate; 1.0 for a missed force.
+    position_error_mm : ndarray (K,)
+        ``|ŝ − s|`` (mm); nan for a missed force.
+    covered : ndarray (K,)
+        1.0 if the true magnitude lies in the matched estimate's ``ci95_range_mN``, 0.0 if
+        not; nan for a missed force or an estimate without an interval.
+    width_ratio : ndarray (K,)
+        ``(hi − lo) / ‖F‖`` of that interval; nan as for ``covered``.
+    n_true, n_est, n_matched : int
+    time_ms : float
+    """
+
+    true_magnitude_mN: np.ndarray
+    relative_error: np.ndarray
+    position_error_mm: np.ndarray
+    covered: np.ndarray
+    width_ratio: np.ndarray
+    n_true: int
+    n_est: int
+    n_matched: int
+    time_ms: float = 0.0
+
+    @property
+    def count_right(self) -> bool:
+        """Every true force matched and no estimate left over."""
+        return self.n_matched == self.n_true == self.n_est
+
+    @property
+    def spurious(self) -> int:
+        """Estimates left unmatched."""
+        return self.n_est - self.n_matched
+
+
+def gated_match(s_true: np.ndarray, s_est: np.ndarray, gate_mm: float = GATE_MM
+                ) -> list[tuple[int, int]]:
+    """Pairs ``(k, j)`` of true force k and estimate j: the Hungarian assignment on
+    ``|s_true − s_est|`` (mm) that matches as many pairs within ``gate_mm`` as possible,
+    then the smallest total |Δs|; pairs farther apart than the gate are dropped."""
+    s_true, s_est = np.asarray(s_true, float), np.asarray(s_est, float)
+    if not len(s_true) or not len(s_est):
+        return []
+    cost = np.abs(s_true[:, None] - s_est[None, :])
+    far = cost > gate_mm
+    big = 1.0 + float(cost[~far].sum()) if np.any(~far) else 1.0
+    rows, cols = linear_sum_assignment(np.where(far, big + cost, cost))
+    return [(int(k), int(j)) for k, j in zip(rows, cols, strict=True) if not far[k, j]]
+
+
+def score_gated(s_true: np.ndarray, magnitude_true_mN: np.ndarray, s_est: np.ndarray,
+                magnitude_est_mN: np.ndarray, ranges_mN: np.ndarray | None = None,
+                time_ms: float = 0.0, gate_mm: float = GATE_MM) -> GatedScore:
+    """Score one frame: ``s_true`` (K,) mm, ``magnitude_true_mN`` (K,), ``s_est`` (J,) mm,
+    ``magnitude_est_mN`` (J,), ``ranges_mN`` (J, 2) the estimates' 95 % magnitude
+    intervals (rows of nan: none)."""
+    mag = np.asarray(magnitude_true_mN, float)
+    est = np.asarray(magnitude_est_mN, float)
+    k_true = len(mag)
+    rel = np.ones(k_true)
+    pos, cov, width = (np.full(k_true, np.nan) for _ in range(3))
+    pairs = gated_match(s_true, s_est, gate_mm)
+    for k, j in pairs:
+        rel[k] = abs(est[j] - mag[k]) / max(mag[k], 1e-12)
+        pos[k] = abs(float(s_est[j]) - float(s_true[k]))
+        if ranges_mN is not None and np.all(np.isfinite(ranges_mN[j])):
+            lo, hi = ranges_mN[j]
+            cov[k] = float(lo <= mag[k] <= hi)
+            width[k] = (hi - lo) / max(mag[k], 1e-12)
+    return GatedScore(mag, rel, pos, cov, width, k_true, len(est), len(pairs), time_ms)
+
+
+def pool_gated(scores: list[GatedScore], min_mN: float = 50.0) -> dict[str, float]:
+    """Issue 22's figures over frames: ``count_right`` and ``coverage`` (fractions),
+    ``spurious_per_frame``, ``position_mm`` (mean over matched forces),
+    ``relative_min`` (mean over true forces ≥ ``min_mN``, missed ones 1.0),
+    ``relative_all``, ``width_min`` (median over matched forces ≥ ``min_mN``),
+    ``time_ms`` (median), ``frames``, ``forces``; nan where nothing counts."""
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(s, name) for s in scores]) if scores else np.zeros(0)
+
+    def mean(v: np.ndarray) -> float:
+        v = v[np.isfinite(v)]
+        return float(np.mean(v)) if len(v) else float("nan")
+
+    mag, rel = cat("true_magnitude_mN"), cat("relative_error")
+    width = cat("width_ratio")[mag >= min_mN]
+    width = width[np.isfinite(width)]
+    return {
+        "frames": float(len(scores)),
+        "forces": float(len(mag)),
+        "count_right": mean(np.array([s.count_right for s in scores], float)),
+        "spurious_per_frame": mean(np.array([s.spurious for s in scores], float)),
+        "position_mm": mean(cat("position_error_mm")),
+        "relative_min": mean(rel[mag >= min_mN]),
+        "relative_all": mean(rel),
+        "coverage": mean(cat("covered")),
+        "width_min": float(np.median(width)) if len(width) else float("nan"),
+        "time_ms": float(np.median([s.time_ms for s in scores])) if scores else float("nan"),
+    }
