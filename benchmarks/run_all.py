@@ -47,6 +47,7 @@ def _benchmarks(results: Path) -> list[tuple[str, str, list[str]]]:
         ("sequence_deadline", "sequence_deadline.py", ["--sequences", "1"]),
         ("stream_memory", "stream_memory.py", ["--quick"]),
         ("extreme", "extreme.py", ["--cases", "4"]),
+        ("error_model", "error_model.py", ["--quick"]),
         ("reanalyze", "reanalyze.py", []),
     ]
 
