@@ -12,7 +12,12 @@ two forces 18 mm apart, a soft tip, 3D), with 0.1 mm noise drawn afresh each fra
 Every frame goes through the HTTP app (in-process): ``/v1/estimate`` one by one
 (``method: global``), and ``/v1/estimate/sequence`` with ``tracking.window_frames: 8``,
 centred and causal; ``known`` is each frame solved with the true positions given, the
-floor that the magnitudes' noise alone sets.
+floor that the magnitudes' noise alone sets. ``kalman`` is the plain baseline a user would
+build over the single frames' own replies (no extra solve): Hungarian association on s with
+an 8 mm gate, a Kalman filter (constant-velocity s, random-walk force, each detection's
+intervals as its noise) and an RTS smoother per track
+(:mod:`rodforce.solver.evaluation.kalman`, its parameters chosen on training sequences by
+``benchmarks/kalman_tune.py``); its time per frame is the single frame's plus the filter's.
 
 Printed per mode: count right (frames whose force count is the true one), mean position
 error (mm, forces of count-right frames, matched in order along the wire), relative
@@ -38,10 +43,17 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from rodforce.solver.evaluation.kalman import (  # noqa: E402
+    DEFAULT,
+    PARAMS_BY_NOISE,
+    KalmanParams,
+    score_all_frames,
+    smooth_sequence,
+)
 from rodforce.solver.evaluation.sequences import SCENARIOS, make_sequences  # noqa: E402
 
 STEADY = ("held_pushed", "weak_third", "close_pair", "soft_tip", "3d")
-MODES = ("single", "sequence", "causal", "known")
+MODES = ("single", "kalman", "sequence", "causal", "known")
 
 
 def _client():
@@ -60,13 +72,37 @@ def _client():
     raise RuntimeError("the app did not become ready")
 
 
-def run_modes(client, req: dict, true_positions: list) -> dict[str, list[dict]]:
-    """Per mode, one reply entry per frame (``{"error": ...}`` for a failed frame)."""
+def run_single(client, req: dict) -> list[dict]:
+    """Each frame of a sequence request alone through ``/v1/estimate``: one reply per frame
+    (``{"error": ...}`` for a failed frame)."""
     shared = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
-    out: dict[str, list[dict]] = {"single": []}
+    out = []
     for fr in req["frames"]:
         r = client.post("/v1/estimate", json={**shared, "centerline": fr["centerline"]})
-        out["single"].append(r.json() if r.status_code == 200 else {"error": r.json()})
+        out.append(r.json() if r.status_code == 200 else {"error": r.json()})
+    return out
+
+
+def kalman_replies(req: dict, single: list[dict], params: KalmanParams = DEFAULT
+                   ) -> list[dict]:
+    """The ``kalman`` baseline over the single frames' replies, as reply entries per frame:
+    the smoothed forces (with ``track_id``) and ``solver.time_ms``, the single frame's
+    time plus the filter's per frame."""
+    t0 = time.perf_counter()
+    dets = [None if "error" in r else r["forces"] for r in single]
+    forces = smooth_sequence(dets, [fr["t_s"] for fr in req["frames"]], params)
+    per_frame = (time.perf_counter() - t0) * 1e3 / max(len(single), 1)
+    return [{"forces": f, "solver": {"time_ms": per_frame + (
+        0.0 if "error" in r else r["solver"]["time_ms"])}}
+        for f, r in zip(forces, single, strict=True)]
+
+
+def run_modes(client, req: dict, true_positions: list, kalman: KalmanParams = DEFAULT
+              ) -> dict[str, list[dict]]:
+    """Per mode, one reply entry per frame (``{"error": ...}`` for a failed frame)."""
+    shared = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
+    out: dict[str, list[dict]] = {"single": run_single(client, req)}
+    out["kalman"] = kalman_replies(req, out["single"], kalman)
     # The floor: each frame with the true positions given (``known``).
     out["known"] = []
     for fr, true in zip(req["frames"], true_positions, strict=True):
@@ -182,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--verbose", action="store_true", help="print each sequence's counts")
+    ap.add_argument("--all-frames", action="store_true",
+                    help="also print issue 22's scoring over all frames (15 mm gate)")
     args = ap.parse_args(argv)
     client = _client()
     rows: dict[str, list[tuple[str, dict]]] = {m: [] for m in MODES}
@@ -189,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     stream_ms: list[float] = []
     stream_ms_2: list[float] = []  # sequences with at most two contacts
     by_scen: dict[str, dict[str, list]] = {}
+    seqs, replies_of = [], {m: [] for m in MODES}  # for --all-frames
     t0 = time.perf_counter()
     for scen in args.scenarios.split(","):
         k = SCENARIOS.index(scen)
@@ -200,7 +239,10 @@ def main(argv: list[str] | None = None) -> int:
             if args.noise == "smooth":
                 pts = [p + rng.normal(0.0, 0.1, p.shape) for p in pts]
             replies = run_modes(client, seq.to_request(pts),
-                                [f.true_s_mm for f in seq.frames])
+                                [f.true_s_mm for f in seq.frames], PARAMS_BY_NOISE[args.noise])
+            seqs.append(seq)
+            for m in MODES:
+                replies_of[m].append(replies[m])
             if args.verbose:
                 _print_counts(scen, seq, replies)
             stream_ms += replies["stream_ms"]
@@ -227,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"stream round trip per frame: p50 {np.median(stream_ms):.1f} ms, p90 "
           f"{np.percentile(stream_ms, 90):.1f} ms; up to two contacts p50 "
           f"{np.median(stream_ms_2) if stream_ms_2 else float('nan'):.1f} ms")
-    print("\n# by scenario, single / sequence / causal / known: count right %, position, "
+    print("\n# by scenario, " + " / ".join(MODES) + ": count right %, position, "
           "relative error")
     for scen, d in by_scen.items():
         cr = [100.0 * sum(r["count_right"] for r in d[m]) / max(sum(r["frames"] for r in d[m]), 1)
@@ -241,6 +283,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{scen:12s} " + " / ".join(f"{v:5.1f}" for v in cr)
               + "   position mm " + " / ".join(f"{v:.2f}" for v in pe)
               + "   rel >= 50 mN % " + " / ".join(f"{v:.1f}" for v in rel))
+    if args.all_frames:
+        print("\n# all frames, issue 22's scoring (Hungarian on |ds| within 15 mm; a missed "
+              "force counts 100 %)")
+        keys = ("count_right_%", "position_mm", "rel_ge50_%", "spurious_per_frame")
+        print("| mode | " + " | ".join(keys) + " |")
+        print("|---" * (len(keys) + 1) + "|")
+        for m in MODES:
+            a = score_all_frames(seqs, replies_of[m])
+            print(f"| {m} | " + " | ".join(f"{a[k]:.3g}" for k in keys) + " |")
     return 0
 
 
