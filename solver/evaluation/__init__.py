@@ -10,5 +10,7 @@
 - :mod:`.errors`, :mod:`.error_split` — centerline error models (white, Gaussian, Matérn,
   sinusoids; normal or every coordinate; smoothed as workstations do) and the fixed
   validation and training splits;
-- :mod:`.calibration` — simulated bench frames for stiffness calibration.
+- :mod:`.calibration` — simulated bench frames for stiffness calibration;
+- :mod:`.kalman` — the plain baseline for sequences (single frames, Hungarian association,
+  Kalman filter and RTS smoother).
 """

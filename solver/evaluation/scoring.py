@@ -249,8 +249,10 @@ def gated_match(s_true: np.ndarray, s_est: np.ndarray, gate_mm: float = GATE_MM
         return []
     cost = np.abs(s_true[:, None] - s_est[None, :])
     far = cost > gate_mm
+    # A far pair costs the same whatever its distance, more than all near pairs together:
+    # the assignment first matches as many near pairs as it can.
     big = 1.0 + float(cost[~far].sum()) if np.any(~far) else 1.0
-    rows, cols = linear_sum_assignment(np.where(far, big + cost, cost))
+    rows, cols = linear_sum_assignment(np.where(far, big, cost))
     return [(int(k), int(j)) for k, j in zip(rows, cols, strict=True) if not far[k, j]]
 
 

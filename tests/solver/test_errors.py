@@ -173,3 +173,10 @@ def test_gated_scoring_follows_the_issue():
     assert pooled["coverage"] == pytest.approx(0.5)
     assert pooled["position_mm"] == pytest.approx(1.5)
     assert pooled["width_min"] == pytest.approx(np.median([0.3, 0.19]))
+
+
+def test_gated_match_matches_as_many_near_pairs_as_possible():
+    from rodforce.solver.evaluation.scoring import gated_match
+
+    pairs = gated_match(np.array([71.1, 116.5, 130.9]), np.array([53.5, 77.2, 135.0]))
+    assert len(pairs) == 2 and (0, 1) in pairs and (2, 2) in pairs
