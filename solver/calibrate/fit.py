@@ -27,6 +27,7 @@ from rodforce.solver.calibrate.profiles import (
     Estimate,
     FrameState,
     SoftTipProfile,
+    golden_min,
 )
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
 from rodforce.solver.model.preprocess import smooth
@@ -232,7 +233,7 @@ def soft_tip_fit(systems: list[FrameSystem], profile: SoftTipProfile,
     a, b = max(lo_r, L0 - SEARCH_MM), min(hi_r, L0 + SEARCH_MM)
     L = L0
     for _ in range(MAX_SHIFTS):
-        L = _golden_min(f, a, b, SEARCH_TOL_MM)
+        L = golden_min(f, a, b, SEARCH_TOL_MM)
         if L - a < 2 * SEARCH_TOL_MM and a > lo_r:
             a, b = max(lo_r, a - SEARCH_MM), a + SEARCH_TOL_MM
         elif b - L < 2 * SEARCH_TOL_MM and b < hi_r:
@@ -245,23 +246,6 @@ def soft_tip_fit(systems: list[FrameSystem], profile: SoftTipProfile,
     fp.estimate.info["searched"] = (np.array(sorted(tried)),
                                     np.array([tried[k] for k in sorted(tried)]), sig)
     return fp
-
-
-def _golden_min(f, a: float, b: float, tol: float) -> float:
-    """Minimizer of ``f`` on [a, b] by golden-section search to ``tol`` (mm)."""
-    r = (np.sqrt(5.0) - 1) / 2
-    c, d = b - r * (b - a), a + r * (b - a)
-    fc, fd = f(c), f(d)
-    while b - a > tol:
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - r * (b - a)
-            fc = f(c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + r * (b - a)
-            fd = f(d)
-    return c if fc < fd else d
 
 
 def _settled(a: Estimate, b: Estimate) -> bool:

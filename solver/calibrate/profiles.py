@@ -188,7 +188,7 @@ class SoftTipProfile:
         rss, _ = self._profile(states, ones, ys, grid)
         i = int(np.argmin(rss))
         a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-        L = _golden(lambda v: float(self._profile(states, ones, ys, np.array([v]))[0][0]),
+        L = golden_min(lambda v: float(self._profile(states, ones, ys, np.array([v]))[0][0]),
                     a, b, tol=GOLDEN_TOL_MM)
         return float(grid[i]) if self.residual_at(states, L) > rss[i] else float(L)
 
@@ -308,8 +308,9 @@ def _two_param_bounded(G: np.ndarray, g: np.ndarray, yy: float
     return best_val, best
 
 
-def _golden(f, a: float, b: float, tol: float) -> float:
-    """Minimizer of ``f`` on [a, b] by golden-section search to ``tol``."""
+def golden_min(f, a: float, b: float, tol: float) -> float:
+    """Minimizer of ``f`` on [a, b] by golden-section search to ``tol`` (the better of
+    the last two points)."""
     r = (np.sqrt(5.0) - 1) / 2
     c, d = b - r * (b - a), a + r * (b - a)
     fc, fd = f(c), f(d)
@@ -322,4 +323,4 @@ def _golden(f, a: float, b: float, tol: float) -> float:
             a, c, fc = c, d, fd
             d = a + r * (b - a)
             fd = f(d)
-    return 0.5 * (a + b)
+    return c if fc < fd else d
