@@ -155,11 +155,11 @@ def _solve_frame(svc: Service, data: dict) -> dict:
     return {**result.response, **base}
 
 
-def _solve_chunk(svc: Service, task: Task) -> tuple[list[dict], dict[int, list]]:
+def _solve_chunk(svc: Service, task: Task) -> tuple[list[dict], dict[int, LinkInput]]:
     """Frames ``[lo, hi)`` of a recording, answered by the sequence runner from its
     frames ``[first, last)`` on the recording's common grid, with the recording's frame
     indices. Track ids are not assigned here: ``links[i]`` is what the linker needs of
-    frame ``i`` (:class:`~rodforce.solver.methods.sequence_runner.LinkInput` as a list),
+    frame ``i`` (a :class:`~rodforce.solver.methods.sequence_runner.LinkInput`, picklable),
     and :func:`join_parts` links the chunks once, in frame order."""
     body = SequenceRequest.model_validate(task.data)
     first = task.first
@@ -177,9 +177,7 @@ def _solve_chunk(svc: Service, task: Task) -> tuple[list[dict], dict[int, list]]
     frames, links = [], {}
     for o in outcomes:
         if o.result is not None and o.link is not None:
-            links[o.index] = [list(o.link.s_mm), list(o.link.side),
-                              list(o.link.magnitude_mN),
-                              None if o.link.earlier is None else list(o.link.earlier)]
+            links[o.index] = o.link
         frames.append(render(svc, bases[o.index], o, notes[o.index], f"frames[{o.index}]",
                              None))
     return frames, links
@@ -211,9 +209,7 @@ def join_parts(parts: list[dict], drift_mm: float | None) -> list[dict]:
         link = links.get(fr["index"])
         if link is None:
             continue
-        s, side, mag, early = link
-        ids = LinkInput(tuple(s), tuple(side), tuple(mag),
-                        None if early is None else tuple(early)).link(linker, fr["index"])
+        ids = link.link(linker, fr["index"])
         for force, tid in zip(fr["forces"], ids, strict=True):
             force["track_id"] = int(tid)
     return frames

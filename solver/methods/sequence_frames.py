@@ -100,8 +100,6 @@ class FrameData:
         Time spent preparing it (ms).
     fits : PolishCache
         Its polished supports.
-    own_s_mm : (K,) float array
-        Its own best support of up to two forces, polished (mm).
     """
 
     index: int
@@ -116,7 +114,6 @@ class FrameData:
     tau: float
     prep_ms: float
     fits: PolishCache = field(repr=False)
-    own_s_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def grid(self) -> np.ndarray:
@@ -354,15 +351,12 @@ def prepare_frame(index: int, problem: Problem, grid: np.ndarray,
     ns, c, gs = _grid_costs(model, grid, cs)
     tau = grid_count_tau(gs, cs)
     support = _own_support(c, ns.yy, s2_0, tau)
-    own = np.zeros(0)
     if support:
-        pol = fits.get(support)
-        ns, c, gs = _grid_costs(model, grid, cs, pol.lin)
-        own = pol.s_mm
+        ns, c, gs = _grid_costs(model, grid, cs, fits.get(support).lin)
     best_pair = float(np.min(c[2])) if np.isfinite(c[2]).any() else float(np.min(c[1]))
     s2 = max(s2_0, best_pair / max(rows - 2 * (d + 1), 1))
     if not three_forces:
         ns = PriorSystem(ns.s_mm, d, None, None, ns.yy)
     costs = {0: np.array(ns.yy / s2), 1: c[1] / s2, 2: c[2] / s2}
     return FrameData(index, problem, model, o, notes, cs, ns, s2, costs, tau,
-                     (time.perf_counter() - t0) * 1e3, fits, own)
+                     (time.perf_counter() - t0) * 1e3, fits)

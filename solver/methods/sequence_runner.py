@@ -300,15 +300,11 @@ class SequenceRunner:
         n = len(problems)
         keep = range(first_index, first_index + n) if keep is None else keep
         first = next((p for p in problems if not isinstance(p, Exception)), None)
-        if self.tracking.causal:
-            if first is not None:
-                self._start(first_index, first)  # settings refused: the recording's error
+        if first is not None:
+            self._start(first_index, first)  # the mode; settings refused: the recording's
+        if self.tracking.causal or not self.pooled:  # frame by frame, as a live source
             outs = [self.push(p, first_index + k) for k, p in enumerate(problems)]
             return [o for o in outs if o.index in keep]
-        if first is not None and self._start(first_index, first) is None and not self.pooled:
-            return [self._linked(self._alone(first_index + k, p) if not isinstance(
-                p, Exception) else FrameOutcome(first_index + k, error=p))
-                    for k, p in enumerate(problems) if first_index + k in keep]
         run = _Recording(self, problems, first_index, total or first_index + n)
         targets = list(keep) if order is None else [int(i) for i in order]
         if sorted(targets) != list(keep):
