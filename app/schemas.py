@@ -26,6 +26,7 @@ from rodforce.errors import InputError
 from rodforce.solver import checks
 from rodforce.solver import problem as sp
 from rodforce.solver.model.preprocess import to_tip_to_base_mm
+from rodforce.solver.problem import NoiseModel
 
 # Numbers must be JSON numbers: "1.5" as a string is refused, not converted.
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -62,6 +63,41 @@ def _check_points(points: list[list[float]], field: str, min_points: int = 8) ->
         raise InputError(field, "every point must have 2 or 3 coordinates, all the same")
 
 
+class ErrorModelIn(Strict):
+    """A stated centerline error model (docs/method.md, "The error model")."""
+
+    kernel: Literal["estimate", "white", "squared_exponential", "matern52",
+                    "matern32"] = Field(
+        ..., description="'estimate': estimated from the frame by REML (no other field); "
+        "else the kernel of the correlated part along s: k(τ) = σ_c² exp(−τ²/(2ℓ²)) for "
+        "squared_exponential; the Matérn kernels of smoothness 5/2 and 3/2 with length ℓ")
+    white_mm: Finite | None = Field(None, ge=0, le=10, description="σ_w: RMS per "
+                                    "coordinate of the white part (mm); required unless "
+                                    "kernel is 'estimate'")
+    correlated_mm: Finite = Field(0.0, ge=0, le=10, description="σ_c: RMS per coordinate "
+                                  "of the correlated part (mm)")
+    correlation_length_mm: Finite | None = Field(
+        None, ge=0.5, le=1000, description="ℓ (mm); required with a correlated part. A "
+        "Gaussian smoothing of standard deviation g gives a squared exponential of ℓ = √2 g")
+
+    @model_validator(mode="after")
+    def _valid(self) -> ErrorModelIn:
+        self.stated()
+        return self
+
+    def stated(self) -> dict:
+        """The checked model as the solver's ``Problem.error_model``."""
+        out = self.model_dump()
+        if out["kernel"] == "estimate":
+            return {"kernel": "estimate"}
+        if out["white_mm"] is None:
+            raise InputError("centerline.error_model.white_mm",
+                             "required unless kernel is 'estimate'")
+        NoiseModel.from_request(out["kernel"], out["white_mm"], out["correlated_mm"],
+                                out["correlation_length_mm"])
+        return out
+
+
 class Centerline(Strict):
     points: list[list[Coord]] | None = Field(
         None, description="Centerline points, 2D [[x, y], ...] or 3D [[x, y, z], ...]"
@@ -78,6 +114,10 @@ class Centerline(Strict):
     pixel_spacing_mm: Finite | None = Field(
         None, gt=0, le=100, description="mm per pixel (units=px)"
     )
+    error_model: ErrorModelIn | None = Field(
+        None, description="The centerline's error when it is known (white noise plus a "
+        "correlated part along the arclength); omitted: estimated from the frame and "
+        "reported in fit.error_model")
     _points: list[list[float]] = PrivateAttr(default_factory=list)
     _warnings: list[str] = PrivateAttr(default_factory=list)
 
@@ -267,6 +307,8 @@ class EstimateRequest(FrameSettings):
         return sp.Problem(
             points_mm=self.centerline.points_mm(),
             order=self.centerline.order,
+            error_model=None if self.centerline.error_model is None
+            else self.centerline.error_model.stated(),
             instrument_length_mm=self.instrument.length_mm,
             stiffness_table=self.instrument.table(),
             rest_points_mm=rest,
@@ -339,6 +381,9 @@ class FitOut(BaseModel):
         "or the last)")
     point_order_source: Literal["request", "data"] | None = Field(
         None, description="'request': centerline.order said so; 'data': order auto decided")
+    error_model: dict | None = Field(
+        None, description="The error model the fit used: {kernel, white_mm, correlated_mm, "
+        "correlation_length_mm, source: 'points' | 'estimated' | 'request', lr_statistic}")
     shape_mm: list[list[float]] | None = Field(
         None, description="The fitted shape, for drawing: up to 101 points (mm, the input's "
         "frame) from the tip to the base")

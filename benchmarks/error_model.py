@@ -54,7 +54,12 @@ from rodforce.solver.evaluation.error_split import (  # noqa: E402
     SplitCase,
     validation_cases,
 )
-from rodforce.solver.evaluation.errors import columns, realize  # noqa: E402
+from rodforce.solver.evaluation.errors import (  # noqa: E402
+    GaussianConvolved,
+    WhiteNoise,
+    columns,
+    realize,
+)
 from rodforce.solver.evaluation.imaging import shifted_positions  # noqa: E402
 from rodforce.solver.evaluation.runs import problem_from_case  # noqa: E402
 from rodforce.solver.evaluation.scoring import GatedScore, pool_gated, score_gated  # noqa: E402
@@ -90,10 +95,36 @@ def measured_rms(points: np.ndarray, case: Case, shift_mm: float) -> float:
     return float(np.sqrt(np.mean(d**2) / true.shape[1]))
 
 
-def solve(case: Case, points: np.ndarray, s_true: np.ndarray, method: str
-          ) -> GatedScore:
+ERROR_MODELS = ("white", "estimate", "true")
+"""How the error model is set (``--error-model``): the default (white noise of the points'
+own σ), ``{"kernel": "estimate"}`` (REML on the frame), or the row's true model stated
+(rows whose error the solver's kernels represent exactly: white noise and Gaussian
+convolution, ℓ = √2 σ in every coordinate; the other rows use the default)."""
+
+
+ERROR_MODEL_TEXT = {
+    "white": "the default: white noise of the points' own model-free σ",
+    "estimate": "centerline.error_model {kernel: estimate}: REML on each frame",
+    "true": "each row's own model stated where the solver's kernels represent it "
+            "(white, Gaussian convolution in every coordinate); other rows the default",
+}
+
+
+def true_model(model) -> dict | None:
+    """The request's ``centerline.error_model`` equal to an error row's own, or None."""
+    if isinstance(model, WhiteNoise):
+        return {"kernel": "white", "white_mm": model.white_mm}
+    if isinstance(model, GaussianConvolved) and not model.normal_only:
+        return {"kernel": "squared_exponential", "white_mm": model.white_mm,
+                "correlated_mm": model.rms_mm,
+                "correlation_length_mm": float(np.sqrt(2.0) * model.length_mm)}
+    return None
+
+
+def solve(case: Case, points: np.ndarray, s_true: np.ndarray, method: str,
+          error_model: dict | None = None) -> GatedScore:
     """Run ``method`` on one view of ``case`` and score it against ``s_true`` (mm)."""
-    prob = problem_from_case(case, points, method=method)
+    prob = replace(problem_from_case(case, points, method=method), error_model=error_model)
     if method == "known":
         prob = replace(prob, contacts=replace(prob.contacts,
                                               known_positions_mm=tuple(map(float, s_true))))
@@ -107,8 +138,8 @@ def solve(case: Case, points: np.ndarray, s_true: np.ndarray, method: str
                        np.array([f.magnitude_mN for f in res.forces]), ranges, ms)
 
 
-def run(cases: list[SplitCase], deadline_s: float | None, log=sys.stderr
-        ) -> tuple[dict[int, Row], bool]:
+def run(cases: list[SplitCase], deadline_s: float | None, log=sys.stderr,
+        error_model: str = "white") -> tuple[dict[int, Row], bool]:
     """Every case, frame index first (a deadline thins every row alike)."""
     t0 = time.perf_counter()
     rows: dict[int, Row] = {}
@@ -130,9 +161,11 @@ def run(cases: list[SplitCase], deadline_s: float | None, log=sys.stderr
         points, shift = real
         s_true = np.array(shifted_positions(case.true_s_mm, shift))
         row.measured_rms_mm.append(measured_rms(points, case, shift))
+        stated = ({"kernel": "estimate"} if error_model == "estimate"
+                  else true_model(sc.model) if error_model == "true" else None)
         for m in METHODS:
             try:
-                row.scores[m].append(solve(case, points, s_true, m))
+                row.scores[m].append(solve(case, points, s_true, m, stated))
             except Exception as exc:  # reported, not fatal
                 row.failures.append(f"{sc.family} {sc.index} {m}: {type(exc).__name__}: {exc}")
                 print(f"  row {sc.row} {sc.family} {sc.index} {m}: {exc}", file=log)
@@ -197,14 +230,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--deadline", type=float, default=None,
                     help="start no new frame after this many seconds")
     ap.add_argument("--out", default=None, help="also write the report to this file")
+    ap.add_argument("--error-model", choices=ERROR_MODELS, default="white",
+                    help="white: the default; estimate: REML on each frame; true: the "
+                    "row's own model stated where the solver's kernels represent it")
     args = ap.parse_args(argv)
     base = QUICK_FRAMES if args.quick else DEFAULT_FRAMES
     frames = (args.frames or base[0], args.split_frames or base[1])
     rows_wanted = None if args.rows is None else [int(r) for r in args.rows.split(",")]
     t0 = time.perf_counter()
-    rows, truncated = run(select(frames, rows_wanted), args.deadline)
+    rows, truncated = run(select(frames, rows_wanted), args.deadline,
+                          error_model=args.error_model)
     lines = ["# Today's methods under the validation split of error models (issue 22)", ""]
     lines += environment_lines(f"python benchmarks/error_model.py {' '.join(argv)}")
+    lines += [f"- error model: {args.error_model} ({ERROR_MODEL_TEXT[args.error_model]})"]
     lines += [
         f"- frames per family: {frames[0]} on the reference rows (0–{N_REFERENCE - 1}), "
         f"{frames[1]} on the drawn rows; families planar, soft_tip, 3d, three_forces "

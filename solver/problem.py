@@ -73,6 +73,83 @@ class Smoothing:
     polyorder: int = 3
 
 
+KERNELS = ("squared_exponential", "matern52", "matern32")
+"""Correlated kernels a request may name (``white`` names none)."""
+MIN_LENGTH_MM, MAX_LENGTH_MM = 0.5, 1000.0
+"""Range of a correlation length a request may give (mm)."""
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """The error model a frame was fitted under (``fit.error_model`` in a reply).
+
+    Attributes
+    ----------
+    kernel : str
+        ``white`` or one of :data:`KERNELS`.
+    white_mm : float
+        σ_w, RMS of the white part per coordinate (mm).
+    correlated_mm : float
+        σ_c, RMS of the correlated part per coordinate (mm); 0 for ``white``.
+    correlation_length_mm : float or None
+        ℓ of the kernel (mm); None for ``white``.
+    source : str
+        ``points`` (white noise of the points' model-free σ, the default), ``estimated``
+        (REML on the frame) or ``request``.
+    lr_statistic : float or None
+        2 Δ log L (REML) of the correlated model against white noise, when estimated.
+    """
+
+    kernel: str
+    white_mm: float
+    correlated_mm: float = 0.0
+    correlation_length_mm: float | None = None
+    source: str = "estimated"
+    lr_statistic: float | None = None
+
+    @property
+    def correlated(self) -> bool:
+        return self.kernel != "white" and self.correlated_mm > 0.0
+
+    def to_dict(self) -> dict:
+        out = {"kernel": self.kernel, "white_mm": float(f"{self.white_mm:.6g}"),
+               "correlated_mm": float(f"{self.correlated_mm:.6g}"),
+               "correlation_length_mm": None if self.correlation_length_mm is None
+               else float(f"{self.correlation_length_mm:.6g}"),
+               "source": self.source}
+        if self.lr_statistic is not None:
+            out["lr_statistic"] = float(f"{self.lr_statistic:.6g}")
+        return out
+
+    @classmethod
+    def from_request(cls, kernel: str, white_mm: float, correlated_mm: float = 0.0,
+                     correlation_length_mm: float | None = None) -> NoiseModel:
+        """A stated error model, checked (fields of ``centerline.error_model``).
+
+        Raises
+        ------
+        InputError
+            A kernel not known, a negative RMS, or a correlated part without a length in
+            [:data:`MIN_LENGTH_MM`, :data:`MAX_LENGTH_MM`].
+        """
+        field = "centerline.error_model"
+        if kernel != "white" and kernel not in KERNELS:
+            raise InputError(f"{field}.kernel", f"must be white or one of {', '.join(KERNELS)}, "
+                                                f"got {kernel!r}")
+        for name, v in (("white_mm", white_mm), ("correlated_mm", correlated_mm)):
+            if not (np.isfinite(v) and v >= 0):
+                raise InputError(f"{field}.{name}", f"must be a finite number >= 0 mm, got {v}")
+        if kernel == "white" or correlated_mm == 0:
+            return cls("white", float(white_mm), 0.0, None, "request")
+        ell = correlation_length_mm
+        if ell is None or not (np.isfinite(ell) and MIN_LENGTH_MM <= ell <= MAX_LENGTH_MM):
+            raise InputError(f"{field}.correlation_length_mm",
+                             f"must be within {MIN_LENGTH_MM}–{MAX_LENGTH_MM} mm with a "
+                             f"correlated part, got {ell}")
+        return cls(kernel, float(white_mm), float(correlated_mm), float(ell), "request")
+
+
+
 @dataclass(frozen=True)
 class Problem:
     """One frame to estimate.
@@ -104,6 +181,11 @@ class Problem:
     solver: str | None = None
     time_limit_ms: float | None = None
     relinearize_iterations: int = 25
+    error_model: dict | None = None
+    """The centerline's error as the request states it (``centerline.error_model``:
+    ``kernel``, ``white_mm``, ``correlated_mm``, ``correlation_length_mm``; see
+    :class:`rodforce.solver.model.noise_model.NoiseModel`), or ``{"kernel": "estimate"}``
+    to estimate it from the frame; None: white noise of the points' model-free σ."""
     max_grid_candidates: int | None = None
     """A deployment's cap on the search grid (the library's own cap is
     :data:`rodforce.solver.model.grid.MAX_CANDIDATES`); exceeding it raises
@@ -135,6 +217,8 @@ class Problem:
             raise InputError("method", f"unknown method {self.method!r} "
                                        f"({', '.join(METHOD_NAMES)})")
         checks.check_solver(self.solver)
+        if self.error_model is not None:
+            self.stated_noise()
         if self.method == "known" and not c.known_positions_mm:
             raise InputError("contacts.known_positions_mm", "method 'known' needs positions")
         if f.coefficient is not None and not (np.isfinite(f.coefficient)
@@ -145,6 +229,26 @@ class Problem:
         if self.time_limit_ms is not None and not (np.isfinite(self.time_limit_ms)
                                                    and self.time_limit_ms > 0):
             raise InputError("time_limit_ms", f"must be > 0, got {self.time_limit_ms}")
+
+    def stated_noise(self):
+        """The request's error model as a checked
+        :class:`rodforce.solver.model.noise_model.NoiseModel`, ``"estimate"`` when the
+        request asks for it to be estimated, or None (white noise of the points' own
+        model-free σ)."""
+        if self.error_model is None:
+            return None
+        em = dict(self.error_model)
+        unknown = set(em) - {"kernel", "white_mm", "correlated_mm", "correlation_length_mm"}
+        if unknown:
+            raise InputError("centerline.error_model", f"unknown fields {sorted(unknown)}")
+        if em.get("kernel") == "estimate":
+            return "estimate"
+        if "kernel" not in em or em.get("white_mm") is None:
+            raise InputError("centerline.error_model", "needs kernel and white_mm (or "
+                             "kernel 'estimate')")
+        return NoiseModel.from_request(str(em["kernel"]), float(em["white_mm"]),
+                                       float(em.get("correlated_mm") or 0.0),
+                                       em.get("correlation_length_mm"))
 
 
 @dataclass
@@ -243,6 +347,8 @@ class Result:
     fallback: dict | None = None
     # A frame of a sequence that could not be solved: its error entry (library replies).
     error: dict | None = None
+    # The error model the fit used (NoiseModel.to_dict()): fit.error_model in a reply.
+    error_model: dict | None = None
 
     SHAPE_POINTS = 101
 
@@ -287,6 +393,7 @@ class Result:
                 else _number(self.point_noise_mm),
                 "point_order": self.point_order,
                 "point_order_source": self.point_order_source,
+                "error_model": dict(self.error_model) if self.error_model else None,
                 **self._shape(),
             },
             "solver": solver,

@@ -25,6 +25,7 @@ from rodforce.solver.methods.common import (  # noqa: F401  (build_model re-expo
     point_noise_mm,
 )
 from rodforce.solver.methods.input_checks import input_notes, orient, output_notes
+from rodforce.solver.methods.noise import solve_under_noise
 from rodforce.solver.model.grid import candidate_grid
 from rodforce.solver.model.rod import RodModel
 from rodforce.solver.problem import Problem, Result
@@ -101,8 +102,10 @@ def estimate(problem: Problem) -> Result:
     method, note = choose_method(problem, model)
     if method != "known" and problem.max_grid_candidates is not None:
         check_grid_size(problem, model.cl.length_mm)
-    result = solve_with_fallback(problem, model, method,
-                                 first=o.known if method == "known" else None)
+    result, model, noise = solve_under_noise(
+        problem, model, lambda p, m, first: solve_with_fallback(p, m, method, first=first),
+        first=o.known if method == "known" else None)
+    result.error_model = noise.to_dict()
     if note:
         result.warnings.append(note)
     result.warnings += notes + o.check(result) + output_notes(result)

@@ -404,6 +404,7 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
     }
     result.warnings += fd.notes + fd.oriented.check(result) + output_notes(result)
     result.point_noise_mm = point_noise_mm(model)
+    result.error_model = None if model.noise is None else model.noise.to_dict()
     result.point_order, result.point_order_source = fd.oriented.point_order, \
         fd.oriented.source
     if len(result.forces) != len(earlier):

@@ -26,15 +26,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rodforce.constraints import ConstraintSet
+from rodforce.errors import InputError
 from rodforce.solver.methods.common import point_noise_mm
 from rodforce.solver.methods.estimate import check_grid_size
 from rodforce.solver.methods.global_search import grid_count_tau
 from rodforce.solver.methods.input_checks import Oriented, input_notes, orient
+from rodforce.solver.methods.noise import under_noise
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
 from rodforce.solver.model.design import build_grid_system
 from rodforce.solver.model.grid import GridSystem
 from rodforce.solver.model.rod import RodModel
-from rodforce.solver.problem import Problem
+from rodforce.solver.problem import NoiseModel, Problem
 from rodforce.solver.search.bounds import enumerate_unconstrained
 from rodforce.solver.search.polish import Polished, polish
 from rodforce.solver.uncertainty.intervals import correlation_factor
@@ -320,6 +322,23 @@ def frame_state_bytes(n_candidates: int, dim: int, three_forces: bool) -> int:
     return 8 * (n_candidates**2 + (md * md + md if three_forces else 0))
 
 
+def sequence_noise(problem: Problem, model: RodModel) -> RodModel:
+    """``model`` under the frame's stated error model (white noise of the points' own σ
+    when none is stated), as single frames fit it
+    (:func:`rodforce.solver.methods.noise.under_noise`).
+
+    Raises :class:`InputError` for ``kernel: estimate``: sequences take a stated model.
+    """
+    stated = problem.stated_noise()
+    if stated == "estimate":
+        raise InputError("centerline.error_model.kernel",
+                         "'estimate' is available for single frames; a sequence needs a "
+                         "stated error model (or none, for white noise)")
+    if stated is None:
+        stated = NoiseModel("white", float(model.cl.noise_sigma_mm), source="points")
+    return under_noise(model, stated)
+
+
 def prepare_frame(index: int, problem: Problem, grid: np.ndarray,
                   three_forces: bool = True) -> FrameData:
     """Check, orient and reduce one frame on the common ``grid`` (M,) mm.
@@ -340,6 +359,7 @@ def prepare_frame(index: int, problem: Problem, grid: np.ndarray,
     problem.validate()
     o = orient(problem)
     problem, model = o.problem, o.model
+    model = sequence_noise(problem, model)
     notes = o.notes + input_notes(problem, model)
     if problem.max_grid_candidates is not None:
         check_grid_size(problem, model.cl.length_mm)

@@ -90,7 +90,7 @@ def build_grid_system(
     design."""
     lin = lin or model.first_linearization()
     s_mm = np.asarray(s_mm, dtype=float)
-    Ar = grid_design(model, lin, s_mm)
+    Ar = model.whiten(grid_design(model, lin, s_mm))
     Ar -= model.Q @ (model.Q.T @ Ar)  # model.project, in place: Ar is ~2.4 MB
     yr = model.project(model.y - model.offset(lin))
     H = Ar.T @ Ar

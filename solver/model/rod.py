@@ -14,11 +14,13 @@ Units: s and p in mm, F in mN, EI in N·mm² (hence the factor 1000 mN/N).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import copy
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from rodforce.errors import InputError
+from rodforce.solver.model.noise_model import FLOOR_MM, NoiseModel, Whitening
 from rodforce.solver.model.preprocess import Centerline, arclength, smooth, unit_tangents
 from rodforce.solver.problem import Anchor, Smoothing
 
@@ -214,7 +216,28 @@ class RodModel:
         # to 2.8 % (forces >= 50 mN, 0.1 mm noise).
         stretch = ((self.s - self.s[self.a])[:, None] * centerline.tangents).reshape(-1, 1)
         self.N = np.concatenate([self.N, stretch], 1)
+        self.noise: NoiseModel | None = None
+        self.whitening: Whitening | None = None
         self.Q, _ = np.linalg.qr(self.N)
+
+    def with_noise(self, noise: NoiseModel, whitening: Whitening | None) -> RodModel:
+        """This model fitted under the error model ``noise``: every row-space quantity
+        (data, design, nuisance) is whitened by ``whitening``
+        (:mod:`rodforce.solver.model.noise_model`), so least squares are generalized
+        least squares, and the noise the methods see is the white part σ_w. A copy;
+        ``self`` is unchanged."""
+        out = copy.copy(self)
+        out.noise = noise
+        out.whitening = whitening
+        if whitening is not None:
+            out.cl = replace(self.cl, noise_sigma_mm=max(float(noise.white_mm), FLOOR_MM))
+            out.Q, _ = np.linalg.qr(whitening.apply(self.N))
+        return out
+
+    def whiten(self, M: np.ndarray) -> np.ndarray:
+        """``W M`` for node-major rows (n*d, ...): the error model's whitening (identity
+        for white noise; a new array otherwise)."""
+        return M if self.whitening is None else self.whitening.apply(M)
 
     @property
     def n_anchor_params(self) -> int:
@@ -283,12 +306,15 @@ class RodModel:
         return off
 
     def project(self, M: np.ndarray) -> np.ndarray:
-        """Remove the nuisance (anchor) directions from rows of ``M`` (n*d, ...)."""
+        """Whiten rows of ``M`` (n*d, ...) and remove the nuisance (anchor) directions."""
+        M = self.whiten(M)
         return M - self.Q @ (self.Q.T @ M)
 
     def nuisance(self, A: np.ndarray, x: np.ndarray, off: np.ndarray) -> np.ndarray:
-        """Nuisance parameters (free: ``[p_a, t_a]``; known: the shift) fitting x."""
-        theta, *_ = np.linalg.lstsq(self.N, self.y - off - A @ x, rcond=None)
+        """Nuisance parameters (free: ``[p_a, t_a]``; known: the shift) fitting x
+        (generalized least squares under the error model)."""
+        theta, *_ = np.linalg.lstsq(self.whiten(self.N), self.whiten(self.y - off - A @ x),
+                                    rcond=None)
         return theta
 
     def predict(self, A: np.ndarray, x: np.ndarray, off: np.ndarray) -> np.ndarray:
