@@ -16,6 +16,7 @@ from rodforce.app.errors import ApiError
 from rodforce.app.render import estimate_response
 from rodforce.app.sequence_schemas import SequenceFrame, SequenceRequest, SequenceSettings
 from rodforce.errors import InputError
+from rodforce.solver.methods.noise_recording import with_recording_noise
 from rodforce.solver.methods.sequence_runner import FrameOutcome, SequenceRunner
 from rodforce.solver.methods.tracks import TrackLinker
 from rodforce.tracking import MAX_ID_CHARS
@@ -92,6 +93,7 @@ def run_sequence(svc, body: SequenceRequest, request_id: str | None = None) -> d
         problems.append(p)
         notes.append(w)
     try:
+        problems = with_recording_noise(problems)
         runner = SequenceRunner(body.tracking.to_solver(), svc.estimate_fn)
         outcomes = runner.solve(problems)
     except InputError as exc:  # settings no frame can be solved with: the request's 422

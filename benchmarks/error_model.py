@@ -65,6 +65,7 @@ from rodforce.solver.evaluation.runs import problem_from_case  # noqa: E402
 from rodforce.solver.evaluation.scoring import GatedScore, pool_gated, score_gated  # noqa: E402
 from rodforce.solver.evaluation.synthetic import Case  # noqa: E402
 from rodforce.solver.methods.estimate import estimate  # noqa: E402
+from rodforce.solver.methods.noise_recording import recording_noise  # noqa: E402
 
 METHODS = ("known", "global")
 N_REFERENCE = len(REFERENCE_MODELS)
@@ -95,7 +96,7 @@ def measured_rms(points: np.ndarray, case: Case, shift_mm: float) -> float:
     return float(np.sqrt(np.mean(d**2) / true.shape[1]))
 
 
-ERROR_MODELS = ("white", "estimate", "true")
+ERROR_MODELS = ("white", "estimate", "recording", "true")
 """How the error model is set (``--error-model``): the default (white noise of the points'
 own σ), ``{"kernel": "estimate"}`` (REML on the frame), or the row's true model stated
 (rows whose error the solver's kernels represent exactly: white noise and Gaussian
@@ -105,6 +106,8 @@ convolution, ℓ = √2 σ in every coordinate; the other rows use the default).
 ERROR_MODEL_TEXT = {
     "white": "the default: white noise of the points' own model-free σ",
     "estimate": "centerline.error_model {kernel: estimate}: REML on each frame",
+    "recording": "one model per row pooled by REML over the row's frames "
+                 "(rodforce.estimate_error_model, as a recording does), then stated",
     "true": "each row's own model stated where the solver's kernels represent it "
             "(white, Gaussian convolution in every coordinate); other rows the default",
 }
@@ -138,6 +141,26 @@ def solve(case: Case, points: np.ndarray, s_true: np.ndarray, method: str,
                        np.array([f.magnitude_mN for f in res.forces]), ranges, ms)
 
 
+def pooled_models(cases: list[SplitCase], frames: dict) -> dict[int, dict]:
+    """Per row, the error model pooled over its frames' global-search answers."""
+    by_row: dict[int, list] = defaultdict(list)
+    for sc in cases:
+        key = (sc.family, sc.frame_seed)
+        if key not in frames:
+            frames[key] = sc.frame()
+        case = frames[key]
+        real = realize(sc.model, case.points_mm, case.sim.s_mm, sc.rng())
+        if real is not None:
+            by_row[sc.row].append(problem_from_case(case, real[0], method="global"))
+    out = {}
+    for row, problems in by_row.items():
+        try:
+            out[row] = recording_noise(problems).to_request()
+        except ValueError:
+            continue
+    return out
+
+
 def run(cases: list[SplitCase], deadline_s: float | None, log=sys.stderr,
         error_model: str = "white") -> tuple[dict[int, Row], bool]:
     """Every case, frame index first (a deadline thins every row alike)."""
@@ -145,6 +168,7 @@ def run(cases: list[SplitCase], deadline_s: float | None, log=sys.stderr,
     rows: dict[int, Row] = {}
     frames: dict[tuple[str, int], Case] = {}
     truncated = False
+    pooled = pooled_models(cases, frames) if error_model == "recording" else {}
     for k, sc in enumerate(sorted(cases, key=lambda c: (c.index, c.row, c.family))):
         row = rows.setdefault(sc.row, Row(sc.model))
         if deadline_s is not None and time.perf_counter() - t0 > deadline_s:
@@ -162,7 +186,8 @@ def run(cases: list[SplitCase], deadline_s: float | None, log=sys.stderr,
         s_true = np.array(shifted_positions(case.true_s_mm, shift))
         row.measured_rms_mm.append(measured_rms(points, case, shift))
         stated = ({"kernel": "estimate"} if error_model == "estimate"
-                  else true_model(sc.model) if error_model == "true" else None)
+                  else true_model(sc.model) if error_model == "true"
+                  else pooled.get(sc.row))
         for m in METHODS:
             try:
                 row.scores[m].append(solve(case, points, s_true, m, stated))

@@ -29,10 +29,12 @@ except PackageNotFoundError:  # run from a source tree that is not installed
 
 __all__ = ["Calibration", "Force", "InputError", "LimitExceeded", "PointLoad", "Problem",
            "Recording", "Result", "Rod", "Simulation", "Tracker", "__version__", "calibrate",
-           "estimate", "make_problem", "reanalyze", "simulate", "track"]
+           "estimate", "estimate_error_model", "make_problem", "reanalyze", "simulate",
+           "track"]
 
 _WHERE = {
     "estimate": "rodforce.api", "make_problem": "rodforce.api",
+    "estimate_error_model": "rodforce.api",
     "Problem": "rodforce.solver.problem", "Result": "rodforce.solver.problem",
     "Force": "rodforce.solver.problem",
     "InputError": "rodforce.errors", "LimitExceeded": "rodforce.errors",
@@ -45,7 +47,7 @@ _WHERE = {
 }
 
 if TYPE_CHECKING:
-    from rodforce.api import estimate, make_problem
+    from rodforce.api import estimate, estimate_error_model, make_problem
     from rodforce.app.reanalyze import reanalyze
     from rodforce.calibration import calibrate
     from rodforce.errors import InputError, LimitExceeded

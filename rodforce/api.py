@@ -21,7 +21,8 @@ from rodforce.solver.problem import Anchor, Contacts, Friction, Problem, Result,
 
 _SECTIONS = {"anchor": Anchor, "contacts": Contacts, "friction": Friction,
              "smoothing": Smoothing}
-_VALUES = ("method", "solver", "time_limit_ms", "order", "instrument_length_mm")
+_VALUES = ("method", "solver", "time_limit_ms", "order", "instrument_length_mm",
+           "error_model")
 
 
 def _section(name: str, value: Any) -> Any:
@@ -94,8 +95,10 @@ def estimate(points_mm: np.ndarray, bending_stiffness_Nmm2: float | Sequence[Seq
     **settings
         ``anchor``, ``contacts``, ``friction``, ``smoothing`` (dicts with the request's
         keys, e.g. ``friction={"coefficient": 0.2, "sliding": "inserting"}``),
-        ``method``, ``solver``, ``time_limit_ms``, ``order``, ``instrument_length_mm``;
-        ``rest_points_mm`` (r, d) for a pre-shaped instrument.
+        ``method``, ``solver``, ``time_limit_ms``, ``order``, ``instrument_length_mm``,
+        ``error_model`` (the request's ``centerline.error_model``, e.g. what
+        :func:`estimate_error_model` returns); ``rest_points_mm`` (r, d) for a
+        pre-shaped instrument.
 
     Returns
     -------
@@ -120,3 +123,51 @@ def estimate(points_mm: np.ndarray, bending_stiffness_Nmm2: float | Sequence[Seq
     """
     return _estimate(make_problem(points_mm, bending_stiffness_Nmm2, known_positions_mm,
                                   **settings))
+
+
+def estimate_error_model(frames: Sequence[np.ndarray],
+                         bending_stiffness_Nmm2: float | Sequence[Sequence[float]],
+                         known_positions_mm: Sequence[Sequence[float]] | None = None,
+                         **settings: Any) -> dict:
+    """The error model of an imaging chain, pooled by REML over its frames.
+
+    Each frame is solved under white noise; its forces and fitted shape are that frame's
+    evidence, and the kernel, correlation length and correlated-to-white ratio are shared
+    by all frames (docs/method.md, "The error model"). State the result on later frames
+    of the same chain: ``estimate(points, ei, error_model=model)``.
+
+    Parameters
+    ----------
+    frames : sequence of array_like, each (n, d)
+        Centerlines (mm) of one imaging chain, tip first (at most 32 are used, evenly
+        spread); the more frames and the more their contacts differ, the better.
+    bending_stiffness_Nmm2, **settings
+        As :func:`estimate`, the same for every frame.
+    known_positions_mm : sequence of sequence of float, optional
+        Each frame's contact arclengths (mm) where they are known: the estimate is then
+        free of the forces a search would fit to the error.
+
+    Returns
+    -------
+    dict
+        ``{kernel, white_mm, correlated_mm, correlation_length_mm, source: "estimated"}``
+        (``kernel`` ``white`` when no correlated part is significant).
+
+    Raises
+    ------
+    rodforce.errors.InputError
+        A frame's bad input, or no frame that could be solved (``frames``).
+    """
+    from rodforce.solver.methods.noise_recording import recording_noise
+
+    if not len(frames):
+        raise InputError("frames", "at least one frame is needed")
+    if known_positions_mm is not None and len(known_positions_mm) != len(frames):
+        raise InputError("known_positions_mm", "one list of positions per frame")
+    problems = [make_problem(p, bending_stiffness_Nmm2,
+                             None if known_positions_mm is None else known_positions_mm[i],
+                             **settings) for i, p in enumerate(frames)]
+    try:
+        return recording_noise(problems).to_request()
+    except ValueError as exc:
+        raise InputError("frames", str(exc)) from None

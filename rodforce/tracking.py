@@ -20,6 +20,7 @@ import numpy as np
 
 from rodforce.api import make_problem
 from rodforce.errors import InputError
+from rodforce.solver.methods.noise_recording import with_recording_noise
 from rodforce.solver.methods.sequence import Tracking
 from rodforce.solver.methods.sequence_runner import FrameOutcome, SequenceRunner
 from rodforce.solver.methods.tracks import Track
@@ -198,6 +199,7 @@ def track(frames: Sequence[Any], bending_stiffness_Nmm2: float | Sequence[Sequen
             problems.append(exc)
     if not problems:
         raise InputError("frames", "at least one frame is needed")
+    problems = with_recording_noise(problems)
     runner = SequenceRunner(t)
     results = [_result(o, problems[o.index], f"frames[{o.index}]")
                for o in runner.solve(problems)]

@@ -8,7 +8,7 @@ mN or N·mm²; arclength ``s`` is measured from the distal tip.
 from __future__ import annotations
 
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -120,6 +120,12 @@ class NoiseModel:
         if self.lr_statistic is not None:
             out["lr_statistic"] = float(f"{self.lr_statistic:.6g}")
         return out
+
+    def to_request(self) -> dict:
+        """This model as a ``Problem.error_model`` that states it (keeping its source)."""
+        return {"kernel": self.kernel, "white_mm": self.white_mm,
+                "correlated_mm": self.correlated_mm,
+                "correlation_length_mm": self.correlation_length_mm, "source": self.source}
 
     @classmethod
     def from_request(cls, kernel: str, white_mm: float, correlated_mm: float = 0.0,
@@ -238,17 +244,21 @@ class Problem:
         if self.error_model is None:
             return None
         em = dict(self.error_model)
+        # ``source`` is set by the library, not by requests (their schema has no such
+        # field): a recording's pooled estimate stated on its frames.
+        source = em.pop("source", "request")
         unknown = set(em) - {"kernel", "white_mm", "correlated_mm", "correlation_length_mm"}
-        if unknown:
+        if unknown or source not in ("request", "estimated"):
             raise InputError("centerline.error_model", f"unknown fields {sorted(unknown)}")
         if em.get("kernel") == "estimate":
             return "estimate"
         if "kernel" not in em or em.get("white_mm") is None:
             raise InputError("centerline.error_model", "needs kernel and white_mm (or "
                              "kernel 'estimate')")
-        return NoiseModel.from_request(str(em["kernel"]), float(em["white_mm"]),
-                                       float(em.get("correlated_mm") or 0.0),
-                                       em.get("correlation_length_mm"))
+        stated = NoiseModel.from_request(str(em["kernel"]), float(em["white_mm"]),
+                                         float(em.get("correlated_mm") or 0.0),
+                                         em.get("correlation_length_mm"))
+        return stated if source == "request" else replace(stated, source=source)
 
 
 @dataclass

@@ -37,8 +37,7 @@ forces a first fit found (so force-free stretches keep their rest shape and the 
 has no part in the forces' own columns). σ_w² is profiled out in closed form; ρ and ℓ
 are searched on a grid (:data:`RHO_GRID`, :data:`LENGTH_GRID_MM`), refined by a parabola
 in log ℓ. The correlated part is kept only when the REML likelihood-ratio statistic
-against white noise exceeds :data:`LR_THRESHOLD` (a 1 % test, Bonferroni over the
-lengths of the grid, each a 50:50 mixture of χ²₀ and χ²₁ at the boundary ρ = 0).
+against white noise exceeds :data:`LR_THRESHOLD`.
 """
 
 from __future__ import annotations
@@ -59,16 +58,22 @@ MAX_RANK = 160
 """Most basis functions of one kernel (frequencies beyond are left to the white part)."""
 SPECTRUM_CUT = 1e-4
 """Frequencies whose spectral density is below this share of its peak are dropped."""
-LENGTH_GRID_MM = np.geomspace(2.0, 120.0, 12)
+LENGTH_GRID_MM = np.geomspace(2.0, 240.0, 14)
 """Correlation lengths ℓ (mm) the estimator tries."""
 SCREEN_LENGTHS_MM = (3.0, 10.0, 30.0, 90.0)
 """Lengths (squared exponential) at which :func:`select_noise` compares fixed-effect sets
 and white against correlated error; the chosen one is then estimated on the full grids."""
 RHO_GRID = np.concatenate([[0.0], np.geomspace(1e-2, 1e6, 57)])
 """Ratios ρ = σ_c²/σ_w² the estimator tries (0: white)."""
-LR_THRESHOLD = 10.8
-"""REML likelihood ratio (2 Δ log L) above which the correlated part is kept:
-0.5·P(χ²₁ > u) = 0.01 / 12 lengths."""
+LR_THRESHOLD = 11.45
+"""REML likelihood ratio (2 Δ log L) above which the correlated part is kept: a 1 % test,
+Bonferroni over the 14 lengths and 2 kernels, each a 50:50 mixture of χ²₀ and χ²₁ at the
+boundary ρ = 0: 0.5·P(χ²₁ > u) = 0.01 / 28."""
+MAX_CORRELATED_MM = 0.5
+"""Largest correlated part the estimator considers (RMS per coordinate, mm): segmentation
+bias and workstation splines stay well below it (0.03–0.3 mm); above it a smooth "error"
+of long correlation length would be the bending of the forces themselves (unbounded, the
+estimate took 1.5–17 mm on white-noise frames and left their forces out)."""
 FLOOR_MM = SIGMA_FLOOR_MM
 """The white part's floor (mm): the count rule's resolution floor."""
 
@@ -152,7 +157,7 @@ def whitening(noise: NoiseModel, s_mm: np.ndarray, dim: int,
 
 
 @dataclass
-class _Moments:
+class Moments:
     """What REML needs of one frame's data R (n, d) and fixed effects X (n, d, p):
     their projections on the sine basis and their own products."""
 
@@ -166,7 +171,7 @@ class _Moments:
     p: int
 
     @classmethod
-    def of(cls, basis: SineBasis, R: np.ndarray, X: np.ndarray) -> _Moments:
+    def of(cls, basis: SineBasis, R: np.ndarray, X: np.ndarray) -> Moments:
         n, d, p = X.shape
         return cls(basis.phi.T @ R,
                    (basis.phi.T @ X.reshape(n, d * p)).reshape(-1, d, p),
@@ -174,7 +179,7 @@ class _Moments:
                    X.reshape(n * d, p).T @ R.reshape(-1), float(np.sum(R * R)), n, d, p)
 
 
-def _profiles(basis: SineBasis, kernel: str, ell: float, mo: _Moments,
+def profiles(basis: SineBasis, kernel: str, ell: float, mo: Moments,
               rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """−2 log L (σ_w² profiled) for each ρ (k,) at one kernel and length: restricted
     (REML, to estimate ρ and ℓ) and full (ML, to compare fixed effects)."""
@@ -198,6 +203,11 @@ def _profiles(basis: SineBasis, kernel: str, ell: float, mo: _Moments,
     N, Nt = n * d - p, n * d
     reml = N * np.log(quad / N) + logdet_s + logdet_x + N
     ml = Nt * np.log(quad / Nt) + logdet_s + Nt
+    # σ_c = √(ρ σ̂_w²) above MAX_CORRELATED_MM is not a centerline's error but bending
+    # the GP would take from the forces.
+    beyond = rho * quad / N > MAX_CORRELATED_MM**2
+    reml[beyond] = np.inf
+    ml[beyond] = np.inf
     return reml, ml
 
 
@@ -211,9 +221,9 @@ class Choice:
     scores: list[tuple[float, float]]
 
 
-def _fixed_ml(basis: SineBasis, kernel: str, ell: float, mo: _Moments, rho: float) -> float:
+def fixed_ml(basis: SineBasis, kernel: str, ell: float, mo: Moments, rho: float) -> float:
     """−2 log L (ML, σ_w² profiled) at one (kernel, ℓ, ρ)."""
-    return float(_profiles(basis, kernel, ell, mo, np.array([rho]))[1][0])
+    return float(profiles(basis, kernel, ell, mo, np.array([rho]))[1][0])
 
 
 def select_noise(R: np.ndarray, sets: list[tuple[int, ...]], A: np.ndarray, N: np.ndarray,
@@ -248,28 +258,28 @@ def select_noise(R: np.ndarray, sets: list[tuple[int, ...]], A: np.ndarray, N: n
     """
     n, d = R.shape
     basis = basis or SineBasis(s_mm)
-    cache: dict[tuple[int, ...], tuple[_Moments, np.ndarray]] = {}
+    cache: dict[tuple[int, ...], tuple[Moments, np.ndarray]] = {}
 
     def moments(keep):
         if keep not in cache:
             X = np.concatenate([A[:, [k * d + c for k in keep for c in range(d)]], N], 1)
             Xn = X / np.maximum(np.linalg.norm(X, axis=0), 1e-300)[None, :]
-            cache[keep] = (_Moments.of(basis, R, Xn.reshape(n, d, -1)), X)
+            cache[keep] = (Moments.of(basis, R, Xn.reshape(n, d, -1)), X)
         return cache[keep]
 
     screen = {}
     for keep in sets:
         mo, _ = moments(keep)
-        screen[keep] = np.array([_profiles(basis, "squared_exponential", ell, mo, RHO_GRID)[1]
+        screen[keep] = np.array([profiles(basis, "squared_exponential", ell, mo, RHO_GRID)[1]
                                  for ell in SCREEN_LENGTHS_MM])
     sizes = sorted({len(k) for k in sets})
     chosen = None
     for K in sizes:
         best = min((k for k in sets if len(k) == K), key=lambda k: screen[k][:, 1:].min())
         ell, rho = _reml_se(basis, moments(best)[0])
-        here = _fixed_ml(basis, "squared_exponential", ell, moments(best)[0], rho)
+        here = fixed_ml(basis, "squared_exponential", ell, moments(best)[0], rho)
         bigger = [k for k in sets if len(k) == K + 1 and set(best) <= set(k)]
-        gains = [here - _fixed_ml(basis, "squared_exponential", ell, moments(k)[0], rho)
+        gains = [here - fixed_ml(basis, "squared_exponential", ell, moments(k)[0], rho)
                  for k in bigger]
         if not gains or max(gains) <= tau:
             chosen = best
@@ -284,27 +294,27 @@ def select_noise(R: np.ndarray, sets: list[tuple[int, ...]], A: np.ndarray, N: n
     return Choice(k, _reml_fit(basis, mo, R, X), scores), basis
 
 
-def _reml_se(basis: SineBasis, mo: _Moments) -> tuple[float, float]:
+def _reml_se(basis: SineBasis, mo: Moments) -> tuple[float, float]:
     """REML (ℓ, ρ) of the squared exponential on the grids, refined by parabolas."""
-    vals = np.array([_profiles(basis, "squared_exponential", ell, mo, RHO_GRID)[0]
+    vals = np.array([profiles(basis, "squared_exponential", ell, mo, RHO_GRID)[0]
                      for ell in LENGTH_GRID_MM])
     i, j = np.unravel_index(np.argmin(vals[:, 1:]), vals[:, 1:].shape)
-    return (_parabola_log(LENGTH_GRID_MM, vals[:, j + 1], int(i)),
-            _parabola_log(RHO_GRID[1:], vals[i, 1:], int(j)))
+    return (parabola_log(LENGTH_GRID_MM, vals[:, j + 1], int(i)),
+            parabola_log(RHO_GRID[1:], vals[i, 1:], int(j)))
 
 
 def _white(basis: SineBasis, R: np.ndarray, X: np.ndarray, stat: float) -> NoiseModel:
-    return NoiseModel("white", _profiled_sigma(basis, None, 0.0, R, X, 0.0),
+    return NoiseModel("white", profiled_sigma(basis, None, 0.0, R, X, 0.0),
                       lr_statistic=max(stat, 0.0))
 
 
-def _reml_fit(basis: SineBasis, mo: _Moments, R: np.ndarray, X: np.ndarray) -> NoiseModel:
+def _reml_fit(basis: SineBasis, mo: Moments, R: np.ndarray, X: np.ndarray) -> NoiseModel:
     """REML of (kernel, ℓ, ρ, σ_w) on the grids, refined by parabolas in log ℓ, log ρ."""
     best = (np.inf, None, 0, 0)
     white = None
     by_kernel = {}
     for kernel in ESTIMATED_KERNELS:
-        vals = np.array([_profiles(basis, kernel, ell, mo, RHO_GRID)[0]
+        vals = np.array([profiles(basis, kernel, ell, mo, RHO_GRID)[0]
                          for ell in LENGTH_GRID_MM])  # (lengths, rhos)
         white = vals[0, 0] if white is None else white
         by_kernel[kernel] = vals
@@ -312,9 +322,9 @@ def _reml_fit(basis: SineBasis, mo: _Moments, R: np.ndarray, X: np.ndarray) -> N
         if vals[i, j + 1] < best[0]:
             best = (float(vals[i, j + 1]), kernel, int(i), int(j) + 1)
     value, kernel, i, j = best
-    ell = _parabola_log(LENGTH_GRID_MM, by_kernel[kernel][:, j], i)
-    rho = _parabola_log(RHO_GRID[1:], by_kernel[kernel][i, 1:], j - 1)
-    sw = _profiled_sigma(basis, kernel, ell, R, X, rho)
+    ell = parabola_log(LENGTH_GRID_MM, by_kernel[kernel][:, j], i)
+    rho = parabola_log(RHO_GRID[1:], by_kernel[kernel][i, 1:], j - 1)
+    sw = profiled_sigma(basis, kernel, ell, R, X, rho)
     return NoiseModel(kernel, sw, sw * float(np.sqrt(rho)), ell, "estimated",
                       float(white - value))
 
@@ -326,20 +336,22 @@ def estimate_noise(R: np.ndarray, X: np.ndarray, s_mm: np.ndarray,
     n, d = R.shape
     basis = basis or SineBasis(s_mm)
     Xn = X / np.maximum(np.linalg.norm(X, axis=0), 1e-300)[None, :]
-    mo = _Moments.of(basis, R, Xn.reshape(n, d, -1))
-    sc = np.array([_profiles(basis, "squared_exponential", ell, mo, RHO_GRID)[1]
+    mo = Moments.of(basis, R, Xn.reshape(n, d, -1))
+    sc = np.array([profiles(basis, "squared_exponential", ell, mo, RHO_GRID)[1]
                    for ell in SCREEN_LENGTHS_MM])
     if sc[:, 1:].min() + LR_THRESHOLD >= sc[0, 0]:
         return _white(basis, R, X, float(sc[0, 0] - sc[:, 1:].min())), basis
     return _reml_fit(basis, mo, R, X), basis
 
 
-def _parabola_log(grid: np.ndarray, vals: np.ndarray, i: int) -> float:
+def parabola_log(grid: np.ndarray, vals: np.ndarray, i: int) -> float:
     """The minimum of a parabola through three neighbouring values, in log grid."""
     if i == 0 or i == len(grid) - 1:
         return float(grid[i])
     x = np.log(grid[i - 1: i + 2])
     y = vals[i - 1: i + 2]
+    if not np.all(np.isfinite(y)):
+        return float(grid[i])
     den = (x[0] - x[1]) * (x[0] - x[2]) * (x[1] - x[2])
     a = (x[2] * (y[1] - y[0]) + x[1] * (y[0] - y[2]) + x[0] * (y[2] - y[1])) / den
     b = (x[2] ** 2 * (y[0] - y[1]) + x[1] ** 2 * (y[2] - y[0]) + x[0] ** 2 * (y[1] - y[2])) / den
@@ -348,7 +360,7 @@ def _parabola_log(grid: np.ndarray, vals: np.ndarray, i: int) -> float:
     return float(np.exp(np.clip(-b / (2 * a), x[0], x[2])))
 
 
-def _profiled_sigma(basis: SineBasis, kernel: str | None, ell: float, R: np.ndarray,
+def profiled_sigma(basis: SineBasis, kernel: str | None, ell: float, R: np.ndarray,
                     X: np.ndarray, rho: float) -> float:
     """σ̂_w (mm) at (kernel, ℓ, ρ): the REML scale ``quad / (n·d − p)`` (white: kernel
     None)."""

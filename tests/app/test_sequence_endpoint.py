@@ -7,8 +7,11 @@ import copy
 import numpy as np
 import pytest
 
+from rodforce.errors import InputError
 from rodforce.solver.evaluation.sequences import make_sequences
-from tests.helpers import fields_of
+from rodforce.solver.methods.common import build_model
+from rodforce.solver.methods.sequence_frames import sequence_noise
+from tests.helpers import fields_of, problem_of_request
 
 
 @pytest.fixture(scope="module")
@@ -92,3 +95,25 @@ def test_known_positions_number_the_tracks_by_position(client, recording):
     for fr in body["frames"]:
         assert [f["track_id"] for f in fr["forces"]] == [1, 2]
         assert any("solves each frame alone" in w for w in fr["warnings"])
+
+
+def test_a_recording_estimates_one_error_model_for_all_its_frames(client, recording):
+    body = copy.deepcopy(recording)
+    for fr in body["frames"]:
+        fr["centerline"]["error_model"] = {"kernel": "estimate"}
+    r = client.post("/v1/estimate/sequence", json=body)
+    assert r.status_code == 200, r.text
+    models = [fr["fit"]["error_model"] for fr in r.json()["frames"]]
+    assert all(m["source"] == "estimated" for m in models)
+    assert len({tuple(sorted(m.items())) for m in models}) == 1  # pooled: one model
+
+
+def test_a_live_frame_asking_for_an_estimate_is_told_to_state_one():
+    """A stream has no recording to pool over: its frames must state their model."""
+    seq = make_sequences(1, 1, "held_pushed", n_frames=2)[0]
+    req = seq.to_request(seq.noisy_frames(np.random.default_rng(1)))
+    req["frames"][0]["centerline"]["error_model"] = {"kernel": "estimate"}
+    prob = problem_of_request(req, 0)
+    with pytest.raises(InputError) as exc:
+        sequence_noise(prob, build_model(prob))
+    assert exc.value.field == "centerline.error_model.kernel"

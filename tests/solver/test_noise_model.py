@@ -120,3 +120,40 @@ def test_the_stated_model_removes_the_forces_a_smooth_error_fakes():
         assert em["source"] == "request" and em["kernel"] == "squared_exponential"
         assert white.to_dict()["fit"]["error_model"]["source"] == "points"
     assert extra_white >= 2
+
+
+@pytest.mark.slow
+def test_a_recording_pooled_estimate_finds_the_smooth_error_and_then_the_forces():
+    """Eight simulator frames with a fresh 0.1 mm RMS smooth error each: per frame the
+    white-noise search fits it with extra forces; the pooled REML estimate over the
+    frames finds a correlated model near the truth, and stated on the frames it gives
+    the count right on at least seven of them."""
+    import rodforce
+
+    frames = [_smooth_error_frame(seed) for seed in range(10, 18)]
+    model = rodforce.estimate_error_model([pts for _, pts in frames], 600.0,
+                                          method="global")
+    assert model["source"] == "estimated" and model["kernel"] != "white"
+    assert 0.014 < model["white_mm"] < 0.026
+    assert 0.04 < model["correlated_mm"] < 0.2
+    assert 20.0 < model["correlation_length_mm"] < 240.0
+    right = 0
+    for case, pts in frames:
+        res = rodforce.estimate(pts, 600.0, method="global", error_model=model,
+                                friction={"coefficient": case.mu})
+        got = np.sort([f.s_mm for f in res.forces])
+        right += len(got) == len(case.true_s_mm) and bool(
+            np.all(np.abs(got - np.sort(case.true_s_mm)) < 15.0))
+    assert right >= 7
+
+
+def test_a_recording_of_white_noise_keeps_white_noise():
+    import rodforce
+
+    rng = np.random.default_rng(5)
+    frames = []
+    for seed in (30, 31, 32):
+        case = make_case(np.random.default_rng(22500 + seed), family="planar")
+        frames.append(case.points_mm + rng.normal(0.0, 0.1, case.points_mm.shape))
+    model = rodforce.estimate_error_model(frames, 600.0, method="global")
+    assert model["kernel"] == "white" and abs(model["white_mm"] - 0.1) < 0.015
