@@ -43,6 +43,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from rodforce.solver.evaluation.errors import GaussianConvolved  # noqa: E402
 from rodforce.solver.evaluation.kalman import (  # noqa: E402
     DEFAULT,
     PARAMS_BY_NOISE,
@@ -72,10 +73,28 @@ def _client():
     raise RuntimeError("the app did not become ready")
 
 
+def with_pooled_model(req: dict) -> dict:
+    """``req`` with the error model pooled over its frames stated on every frame; the
+    sequence modes ask for ``{"kernel": "estimate"}`` instead (:func:`run_modes`), which
+    pools the same frames to the same model."""
+    from rodforce.app.schemas import EstimateRequest
+    from rodforce.solver.methods.noise_recording import recording_noise
+
+    shared = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
+    problems = [EstimateRequest(**shared, centerline=fr["centerline"]).to_problem()
+                for fr in req["frames"]]
+    model = recording_noise(problems).to_request()
+    model.pop("source")
+    out = {**req, "frames": [{**fr, "centerline": {**fr["centerline"], "error_model": model}}
+                             for fr in req["frames"]]}
+    out["_estimate"] = True
+    return out
+
+
 def run_single(client, req: dict) -> list[dict]:
     """Each frame of a sequence request alone through ``/v1/estimate``: one reply per frame
     (``{"error": ...}`` for a failed frame)."""
-    shared = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
+    shared = {k: v for k, v in req.items() if k not in ("frames", "tracking", "_estimate")}
     out = []
     for fr in req["frames"]:
         r = client.post("/v1/estimate", json={**shared, "centerline": fr["centerline"]})
@@ -100,7 +119,7 @@ def kalman_replies(req: dict, single: list[dict], params: KalmanParams = DEFAULT
 def run_modes(client, req: dict, true_positions: list, kalman: KalmanParams = DEFAULT
               ) -> dict[str, list[dict]]:
     """Per mode, one reply entry per frame (``{"error": ...}`` for a failed frame)."""
-    shared = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
+    shared = {k: v for k, v in req.items() if k not in ("frames", "tracking", "_estimate")}
     out: dict[str, list[dict]] = {"single": run_single(client, req)}
     out["kalman"] = kalman_replies(req, out["single"], kalman)
     # The floor: each frame with the true positions given (``known``).
@@ -112,8 +131,14 @@ def run_modes(client, req: dict, true_positions: list, kalman: KalmanParams = DE
         out["known"].append(r.json() if r is not None and r.status_code == 200
                             else {"forces": [], "solver": {"time_ms": 0.0}})
     out["stream_ms"] = stream_round_trips(client, req)
+    frames = req["frames"]
+    if req.get("_estimate"):
+        frames = [{**fr, "centerline": {**fr["centerline"],
+                                        "error_model": {"kernel": "estimate"}}}
+                  for fr in frames]
     for mode, causal in (("sequence", False), ("causal", True)):
-        body = {**req, "tracking": {"window_frames": 8, "causal": causal}}
+        body = {**shared, "frames": frames,
+                "tracking": {"window_frames": 8, "causal": causal}}
         r = client.post("/v1/estimate/sequence", json=body)
         if r.status_code != 200:
             raise RuntimeError(f"{mode}: HTTP {r.status_code}: {r.text[:300]}")
@@ -124,7 +149,7 @@ def run_modes(client, req: dict, true_positions: list, kalman: KalmanParams = DE
 def stream_round_trips(client, req: dict) -> list[float]:
     """``/v1/stream``, one frame at a time: the time (ms) from sending a frame to its
     reply, per frame (the live client's latency, WebSocket and JSON included)."""
-    settings = {k: v for k, v in req.items() if k not in ("frames", "tracking")}
+    settings = {k: v for k, v in req.items() if k not in ("frames", "tracking", "_estimate")}
     settings["tracking"] = {"window_frames": 8, "causal": True}
     times = []
     with client.websocket_connect("/v1/stream") as ws:
@@ -214,7 +239,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-scenario", type=int, default=3)
     ap.add_argument("--frames", type=int, default=12)
-    ap.add_argument("--noise", choices=("white", "smooth"), default="white")
+    ap.add_argument("--noise", choices=("white", "smooth", "gaussian30"), default="white",
+                    help="gaussian30: issue 22's correlated error alone, fresh each frame "
+                    "(0.1 mm RMS per coordinate, every coordinate, N(0, 1) per point "
+                    "convolved with a Gaussian of σ 30 mm truncated at ±90 mm and the ends)")
+    ap.add_argument("--error-model", choices=("points", "recording"), default="points",
+                    help="recording: one error model pooled by REML over each sequence's "
+                    "frames, stated on every single frame and the stream, and asked of the "
+                    "sequence route as {kernel: estimate} (the same model)")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--verbose", action="store_true", help="print each sequence's counts")
@@ -235,11 +267,18 @@ def main(argv: list[str] | None = None) -> int:
                                                n_frames=args.frames)):
             # noise of its own per sequence: a subset of scenarios sees the same frames
             rng = np.random.default_rng([args.seed, k, j])
-            pts = seq.noisy_frames(rng, noise=args.noise, sigma_mm=0.1)
+            if args.noise == "gaussian30":
+                err = GaussianConvolved(0.1, 30.0)
+                pts = [err.draw(f.sim.points_mm, f.sim.s_mm, rng) for f in seq.frames]
+            else:
+                pts = seq.noisy_frames(rng, noise=args.noise, sigma_mm=0.1)
             if args.noise == "smooth":
                 pts = [p + rng.normal(0.0, 0.1, p.shape) for p in pts]
-            replies = run_modes(client, seq.to_request(pts),
-                                [f.true_s_mm for f in seq.frames], PARAMS_BY_NOISE[args.noise])
+            req = seq.to_request(pts)
+            if args.error_model == "recording":
+                req = with_pooled_model(req)
+            replies = run_modes(client, req, [f.true_s_mm for f in seq.frames],
+                                PARAMS_BY_NOISE["white" if args.noise == "white" else "smooth"])
             seqs.append(seq)
             for m in MODES:
                 replies_of[m].append(replies[m])
@@ -255,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
                 by_scen.setdefault(scen, {}).setdefault(m, []).append(sc)
     n_seq = len(rows["single"])
     print(f"# sequences: {n_seq} ({args.per_scenario} per scenario) x {args.frames} frames, "
-          f"noise {args.noise} 0.1 mm, window 8; {time.perf_counter() - t0:.0f} s")
+          f"noise {args.noise} 0.1 mm, error model {args.error_model}, window 8; "
+          f"{time.perf_counter() - t0:.0f} s")
     cols = ("count_right_%", "position_mm", "rel_ge50_%", "rel_all_%", "mag_cover_%",
             "pos_cover_%", "id_switches", "spurious_tracks", "failed", "time_ms_p50")
     print("| mode | " + " | ".join(cols) + " |")

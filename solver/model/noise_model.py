@@ -201,11 +201,15 @@ def profiles(basis: SineBasis, kernel: str, ell: float, mo: Moments,
         logdet_x = np.zeros(len(rho))
     quad = np.maximum(q, 1e-300)
     N, Nt = n * d - p, n * d
-    reml = N * np.log(quad / N) + logdet_s + logdet_x + N
-    ml = Nt * np.log(quad / Nt) + logdet_s + Nt
+    # σ_w² profiled, but not below the resolution floor: a centerline with no white part
+    # (a spline's output) would otherwise drive σ_w to 0 and ρ to the grid's end.
+    s2r = np.maximum(quad / N, FLOOR_MM**2)
+    s2m = np.maximum(quad / Nt, FLOOR_MM**2)
+    reml = N * np.log(s2r) + logdet_s + logdet_x + quad / s2r
+    ml = Nt * np.log(s2m) + logdet_s + quad / s2m
     # σ_c = √(ρ σ̂_w²) above MAX_CORRELATED_MM is not a centerline's error but bending
     # the GP would take from the forces.
-    beyond = rho * quad / N > MAX_CORRELATED_MM**2
+    beyond = rho * s2r > MAX_CORRELATED_MM**2
     reml[beyond] = np.inf
     ml[beyond] = np.inf
     return reml, ml
@@ -362,8 +366,8 @@ def parabola_log(grid: np.ndarray, vals: np.ndarray, i: int) -> float:
 
 def profiled_sigma(basis: SineBasis, kernel: str | None, ell: float, R: np.ndarray,
                     X: np.ndarray, rho: float) -> float:
-    """σ̂_w (mm) at (kernel, ℓ, ρ): the REML scale ``quad / (n·d − p)`` (white: kernel
-    None)."""
+    """σ̂_w (mm) at (kernel, ℓ, ρ): the REML scale ``quad / (n·d − p)``, at least
+    :data:`FLOOR_MM` (white: kernel None)."""
     n, d = R.shape
     p = X.shape[1]
     Wr, WX = R.reshape(-1), X
@@ -372,7 +376,7 @@ def profiled_sigma(basis: SineBasis, kernel: str | None, ell: float, R: np.ndarr
         Wr, WX = wh.apply(R).reshape(-1), wh.apply(X)
     coef, *_ = np.linalg.lstsq(WX, Wr, rcond=None)
     e = Wr - WX @ coef
-    return float(np.sqrt(max(e @ e / max(n * d - p, 1), 0.0)))
+    return float(max(np.sqrt(max(e @ e / max(n * d - p, 1), 0.0)), FLOOR_MM))
 
 
 def _root(basis: SineBasis, kernel: str, ell: float, rho: float):
