@@ -326,7 +326,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.all_frames:
         print("\n# all frames, issue 22's scoring (Hungarian on |ds| within 15 mm; a missed "
               "force counts 100 %)")
-        keys = ("count_right_%", "position_mm", "rel_ge50_%", "spurious_per_frame")
+        keys = ("count_right_%", "position_mm", "rel_ge50_%", "spurious_per_frame",
+                "width_ge50", "unidentifiable_ge100_%")
         print("| mode | " + " | ".join(keys) + " |")
         print("|---" * (len(keys) + 1) + "|")
         for m in MODES:

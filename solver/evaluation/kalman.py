@@ -163,15 +163,20 @@ def score_all_frames(truth: Sequence[Any], replies: Sequence[Sequence[Mapping[st
         :class:`~rodforce.solver.evaluation.sequences.Sequence` (its frames' truth).
     replies : list of list of dict
         Per sequence, per frame, a reply entry (``forces`` with ``s_mm`` mm and
-        ``magnitude_mN``; ``{"error": ...}``: no forces).
+        ``magnitude_mN``, optionally ``ci95_range_mN`` and ``identifiable``; ``{"error":
+        ...}``: no forces).
 
     Returns
     -------
     dict
         ``count_right_%``, ``position_mm`` (mean over matched forces), ``rel_ge50_%`` (mean
-        over true forces ≥ 50 mN, a missed force 100 %), ``spurious_per_frame``.
+        over true forces ≥ 50 mN, a missed force 100 %), ``spurious_per_frame``,
+        ``width_ge50`` (median (hi − lo) / ‖F‖ of matched forces ≥ 50 mN) and
+        ``unidentifiable_ge100_%`` (matched forces ≥ 100 mN at ≥ 20 mm from the tip
+        flagged ``identifiable: false``).
     """
     pos, rel, mag, right, spurious, n = [], [], [], 0, 0, 0
+    width, loose = [], []
     for seq, reps in zip(truth, replies, strict=True):
         for fr, rep in zip(seq.frames, reps, strict=True):
             n += 1
@@ -193,6 +198,11 @@ def score_all_frames(truth: Sequence[Any], replies: Sequence[Sequence[Mapping[st
                         pairs += 1
                         r[k] = abs(me[j] - mt[k]) / mt[k]
                         pos.append(cost[k, j])
+                        ci = forces[j].get("ci95_range_mN")
+                        if ci is not None and mt[k] >= 50.0:
+                            width.append((ci[1] - ci[0]) / mt[k])
+                        if mt[k] >= 100.0 and st[k] >= 20.0:
+                            loose.append(forces[j].get("identifiable") is False)
             rel += r.tolist()
             mag += mt.tolist()
             right += pairs == len(st) == len(se)
@@ -201,7 +211,9 @@ def score_all_frames(truth: Sequence[Any], replies: Sequence[Sequence[Mapping[st
     return {"count_right_%": 100.0 * right / max(n, 1),
             "position_mm": float(np.mean(pos)) if pos else np.nan,
             "rel_ge50_%": 100.0 * float(np.mean(rel_a[big])) if big.any() else np.nan,
-            "spurious_per_frame": spurious / max(n, 1)}
+            "spurious_per_frame": spurious / max(n, 1),
+            "width_ge50": float(np.median(width)) if width else np.nan,
+            "unidentifiable_ge100_%": 100.0 * float(np.mean(loose)) if loose else np.nan}
 
 
 @dataclass

@@ -37,6 +37,11 @@ ORDER_RMS_RATIO = 1.5
 """With known positions both orientations are fitted; one whose RMS residual is this many
 times the other's is wrong (measured: the wrong one was 2.3–11× worse on 20 of 20
 simulated frames of all five families)."""
+AT_NOISE_SHARE = 0.8
+"""No orientation fits with an RMS residual below this share of √d × the points' own
+model-free noise (``fit.point_noise_mm``; a least-squares residual keeps all but the
+fitted parameters' share of the noise, and the model-free estimate errs by a few %): a
+given order within :data:`ORDER_RMS_RATIO` of it is not checked against the other one."""
 
 
 PIXELS_TO_MM = "multiply them by the pixel spacing (mm)"
@@ -109,23 +114,33 @@ def orient(problem: Problem) -> Oriented:
     other_name = "base_to_tip" if taken == "tip_to_base" else "tip_to_base"
     flip = False
     note = None
-    other_model = None
     fits: dict[str, Result] = {}
     uses_positions = given.method in ("known", "auto") and bool(given.contacts.known_positions_mm)
     if uses_positions and "known" in METHODS:
         other = _reversed(given)
-        other_model = build_model(other)
-        # Only its residual is compared: no intervals (the chosen fit has them), and
-        # ORDER_CHECK_ITERATIONS re-linearizations (measured: the RMS ratio of the two
-        # orientations after 2 is within 3 % of the converged one on 18 frames, where the
-        # wrong orientation fitted 2.8–13.5× worse).
-        rough = replace(other, relinearize_iterations=min(ORDER_CHECK_ITERATIONS,
-                                                          other.relinearize_iterations))
-        rms_other = estimate_known(rough, other_model, intervals=False).rms_residual_mm
+        fitted_other: list[float] = []
+        # No fit is much below the noise: a given order that fits within ORDER_RMS_RATIO
+        # of this floor cannot be ORDER_RMS_RATIO times worse than the other one, so the
+        # other is fitted only when the given one fits worse than that.
+        floor = AT_NOISE_SHARE * np.sqrt(model.dim) * point_noise_mm(model)
+
+        def rms_other() -> float:
+            if not fitted_other:
+                # Only its residual is compared: no intervals (the chosen fit has them),
+                # and ORDER_CHECK_ITERATIONS re-linearizations (measured: the RMS ratio
+                # of the two orientations after 2 is within 3 % of the converged one on
+                # 18 frames, where the wrong orientation fitted 2.8–13.5× worse).
+                rough = replace(other, relinearize_iterations=min(
+                    ORDER_CHECK_ITERATIONS, other.relinearize_iterations))
+                fitted_other.append(estimate_known(rough, build_model(other),
+                                                   intervals=False).rms_residual_mm)
+            return fitted_other[0]
 
         def worse(rms_this: float) -> str | None:
-            if rms_this > ORDER_RMS_RATIO * rms_other:
-                return (f"the known positions fit {rms_this / rms_other:.1f} times better "
+            if rms_this <= ORDER_RMS_RATIO * floor:
+                return None
+            if rms_this > ORDER_RMS_RATIO * rms_other():
+                return (f"the known positions fit {rms_this / rms_other():.1f} times better "
                         f"with the points read {other_name.replace('_', ' ')}")
             return None
 
@@ -155,7 +170,7 @@ def orient(problem: Problem) -> Oriented:
         if not flip:
             return Oriented(given, model, taken, "data", known=fits.get(taken))
         flipped = _reversed(given)
-        return Oriented(flipped, other_model or build_model(flipped), other_name, "data", [
+        return Oriented(flipped, build_model(flipped), other_name, "data", [
             f"centerline.order: the points were read {other_name.replace('_', ' ')} (last "
             f"point the tip): {note}; set centerline.order to say which end is the tip"
         ])
