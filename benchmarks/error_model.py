@@ -138,7 +138,8 @@ def solve(case: Case, points: np.ndarray, s_true: np.ndarray, method: str,
                       float).reshape(-1, 2)
     return score_gated(s_true, np.linalg.norm(case.true_forces_mN, axis=1),
                        np.array([f.s_mm for f in res.forces]),
-                       np.array([f.magnitude_mN for f in res.forces]), ranges, ms)
+                       np.array([f.magnitude_mN for f in res.forces]), ranges, ms,
+                       identifiable=[f.identifiable for f in res.forces])
 
 
 def pooled_models(cases: list[SplitCase], frames: dict) -> dict[int, dict]:
@@ -211,7 +212,8 @@ HEADER = ("| # | kernel | RMS/coord. (mm) | length (mm) | coords | white (mm) | 
           "| measured RMS (mm) | frames | known: rel. error ≥ 50 mN (%) | known: 95 % covers "
           "(%) | known: width / F | global: count right (%) | global: spurious / frame "
           "| global: position (mm) | global: rel. error ≥ 50 mN (%) | global: 95 % covers (%) "
-          "| global: median ms/frame | failed |")
+          "| global: median ms/frame | known / global: identifiable false ≥ 100 mN (%) "
+          "| failed |")
 
 
 def table(rows: dict[int, Row]) -> str:
@@ -230,6 +232,7 @@ def table(rows: dict[int, Row]) -> str:
             f"{_num(kn['width_min'])} | {_pct(gl['count_right'], 0)} | "
             f"{_num(gl['spurious_per_frame'])} | {_num(gl['position_mm'])} | "
             f"{_pct(gl['relative_min'])} | {_pct(gl['coverage'])} | {_num(gl['time_ms'], 0)} | "
+            f"{_pct(kn['unidentifiable_large'], 0)} / {_pct(gl['unidentifiable_large'], 0)} | "
             f"{len(r.failures)} |")
     return "\n".join(lines)
 

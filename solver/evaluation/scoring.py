@@ -227,6 +227,10 @@ class GatedScore:
     n_est: int
     n_matched: int
     time_ms: float = 0.0
+    unidentifiable: np.ndarray | None = None
+    """(K,): 1.0 where the matched estimate says ``identifiable: false``, 0.0 where true;
+    nan for a missed force or no flag; None when not scored."""
+    true_s_mm: np.ndarray | None = None
 
     @property
     def count_right(self) -> bool:
@@ -258,24 +262,29 @@ def gated_match(s_true: np.ndarray, s_est: np.ndarray, gate_mm: float = GATE_MM
 
 def score_gated(s_true: np.ndarray, magnitude_true_mN: np.ndarray, s_est: np.ndarray,
                 magnitude_est_mN: np.ndarray, ranges_mN: np.ndarray | None = None,
-                time_ms: float = 0.0, gate_mm: float = GATE_MM) -> GatedScore:
+                time_ms: float = 0.0, gate_mm: float = GATE_MM,
+                identifiable: list[bool | None] | None = None) -> GatedScore:
     """Score one frame: ``s_true`` (K,) mm, ``magnitude_true_mN`` (K,), ``s_est`` (J,) mm,
     ``magnitude_est_mN`` (J,), ``ranges_mN`` (J, 2) the estimates' 95 % magnitude
-    intervals (rows of nan: none)."""
+    intervals (rows of nan: none), ``identifiable`` (J,) the estimates' flags."""
     mag = np.asarray(magnitude_true_mN, float)
     est = np.asarray(magnitude_est_mN, float)
     k_true = len(mag)
     rel = np.ones(k_true)
     pos, cov, width = (np.full(k_true, np.nan) for _ in range(3))
     pairs = gated_match(s_true, s_est, gate_mm)
+    loose = None if identifiable is None else np.full(k_true, np.nan)
     for k, j in pairs:
+        if loose is not None and identifiable[j] is not None:
+            loose[k] = float(identifiable[j] is False)
         rel[k] = abs(est[j] - mag[k]) / max(mag[k], 1e-12)
         pos[k] = abs(float(s_est[j]) - float(s_true[k]))
         if ranges_mN is not None and np.all(np.isfinite(ranges_mN[j])):
             lo, hi = ranges_mN[j]
             cov[k] = float(lo <= mag[k] <= hi)
             width[k] = (hi - lo) / max(mag[k], 1e-12)
-    return GatedScore(mag, rel, pos, cov, width, k_true, len(est), len(pairs), time_ms)
+    return GatedScore(mag, rel, pos, cov, width, k_true, len(est), len(pairs), time_ms, loose,
+                      np.asarray(s_true, float))
 
 
 def pool_gated(scores: list[GatedScore], min_mN: float = 50.0) -> dict[str, float]:
@@ -283,7 +292,8 @@ def pool_gated(scores: list[GatedScore], min_mN: float = 50.0) -> dict[str, floa
     ``spurious_per_frame``, ``position_mm`` (mean over matched forces),
     ``relative_min`` (mean over true forces ≥ ``min_mN``, missed ones 1.0),
     ``relative_all``, ``width_min`` (median over matched forces ≥ ``min_mN``),
-    ``time_ms`` (median), ``frames``, ``forces``; nan where nothing counts."""
+    ``time_ms`` (median), ``frames``, ``forces``, ``unidentifiable_large`` (see
+    :func:`_unidentifiable`); nan where nothing counts."""
 
     def cat(name: str) -> np.ndarray:
         return np.concatenate([getattr(s, name) for s in scores]) if scores else np.zeros(0)
@@ -306,4 +316,21 @@ def pool_gated(scores: list[GatedScore], min_mN: float = 50.0) -> dict[str, floa
         "coverage": mean(cat("covered")),
         "width_min": float(np.median(width)) if len(width) else float("nan"),
         "time_ms": float(np.median([s.time_ms for s in scores])) if scores else float("nan"),
+        "unidentifiable_large": _unidentifiable(scores),
     }
+
+
+UNIDENTIFIABLE_MIN_MN, UNIDENTIFIABLE_MIN_S_MM = 100.0, 20.0
+"""Issue 22's rule: ``identifiable: false`` must stay rare for forces of at least 100 mN
+at least 20 mm from the tip."""
+
+
+def _unidentifiable(scores: list[GatedScore]) -> float:
+    """Share of matched true forces ≥ 100 mN at ≥ 20 mm from the tip whose estimate says
+    ``identifiable: false`` (nan when none was scored)."""
+    flags = [s.unidentifiable[(s.true_magnitude_mN >= UNIDENTIFIABLE_MIN_MN)
+                              & (s.true_s_mm >= UNIDENTIFIABLE_MIN_S_MM)]
+             for s in scores if s.unidentifiable is not None]
+    v = np.concatenate(flags) if flags else np.zeros(0)
+    v = v[np.isfinite(v)]
+    return float(np.mean(v)) if len(v) else float("nan")

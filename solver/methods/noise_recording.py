@@ -6,11 +6,13 @@ fitted shape as that frame's evidence, and pools REML over the frames
 (:mod:`rodforce.solver.model.noise_pool`). The result is meant to be stated on the frames
 (``centerline.error_model``): on a recording (``/v1/estimate/sequence`` and
 ``rodforce.track`` with ``{"kernel": "estimate"}``) or, measured once on a chain's
-frames, on every later frame of that chain.
+frames, on every later frame of that chain. A live source (``/v1/stream``,
+``rodforce.Tracker``) pools causally over its latest frames (:class:`LiveNoise`).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import replace
 
@@ -98,3 +100,33 @@ def with_recording_noise(problems: list) -> list:
     except ValueError as exc:
         raise InputError("centerline.error_model", str(exc)) from None
     return [replace(p, error_model=stated) if asks_estimate(p) else p for p in problems]
+
+
+LIVE_FRAMES = 16
+"""Frames a live source's error model pools at most (the latest ones)."""
+
+
+class LiveNoise:
+    """The error model of a live source, pooled causally over its latest frames.
+
+    Each frame that asks for an estimate adds its own evidence (a white-noise solve) and
+    is given the model pooled over the last :data:`LIVE_FRAMES` frames (itself included;
+    one REML pass over the frames' own supports). The first frames carry little evidence:
+    their models are the least sure.
+    """
+
+    def __init__(self, frames: int = LIVE_FRAMES) -> None:
+        self.evidence: deque[FrameEvidence] = deque(maxlen=int(frames))
+
+    def stated(self, problem: Problem | Exception) -> Problem | Exception:
+        """``problem`` with the pooled model stated when it asks for an estimate;
+        anything else unchanged (a frame that cannot be solved keeps its request, and
+        the runner reports its error)."""
+        if not asks_estimate(problem):
+            return problem
+        try:
+            self.evidence.append(frame_evidence(problem))
+        except SOLVE_FAILURES:
+            return problem
+        model = pooled_noise(list(self.evidence), rounds=1)
+        return replace(problem, error_model=model.to_request())

@@ -327,13 +327,16 @@ def sequence_noise(problem: Problem, model: RodModel) -> RodModel:
     when none is stated), as single frames fit it
     (:func:`rodforce.solver.methods.noise.under_noise`).
 
-    Raises :class:`InputError` for ``kernel: estimate``: sequences take a stated model.
+    Raises :class:`InputError` for a ``kernel: estimate`` still unresolved here: a
+    recording resolves it before (one model pooled over its frames,
+    :func:`rodforce.solver.methods.noise_recording.with_recording_noise`), a live source
+    as it goes (:class:`~rodforce.solver.methods.noise_recording.LiveNoise`).
     """
     stated = problem.stated_noise()
     if stated == "estimate":
         raise InputError("centerline.error_model.kernel",
-                         "'estimate' is available for single frames; a sequence needs a "
-                         "stated error model (or none, for white noise)")
+                         "'estimate' needs the recording's frames to pool over; this "
+                         "frame could not be solved to give its part")
     if stated is None:
         stated = NoiseModel("white", float(model.cl.noise_sigma_mm), source="points")
     return under_noise(model, stated)

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rodforce.errors import SOLVE_FAILURES, InputError
+from rodforce.solver.methods.noise_recording import LiveNoise, asks_estimate
 from rodforce.solver.methods.sequence import (
     MAX_POOLED_FORCES,
     Deadline,
@@ -238,6 +239,7 @@ class SequenceRunner:
         self._window: list[FrameData] = []  # push: the last good frames
         self._next_index = 0
         self._refused: InputError | None = None  # settings no window can hold
+        self._live_noise: LiveNoise | None = None  # push: frames asking for an estimate
 
     @property
     def tracks(self) -> list[Track]:
@@ -255,6 +257,9 @@ class SequenceRunner:
         read: it is that frame's outcome."""
         index = self._next_index if index is None else int(index)
         self._next_index = index + 1
+        if asks_estimate(problem):
+            self._live_noise = self._live_noise or LiveNoise()
+            problem = self._live_noise.stated(problem)
         try:
             out = self._start(index, problem)
         except InputError as exc:  # settings refused: every frame's error

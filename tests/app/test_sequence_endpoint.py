@@ -108,8 +108,24 @@ def test_a_recording_estimates_one_error_model_for_all_its_frames(client, record
     assert len({tuple(sorted(m.items())) for m in models}) == 1  # pooled: one model
 
 
-def test_a_live_frame_asking_for_an_estimate_is_told_to_state_one():
-    """A stream has no recording to pool over: its frames must state their model."""
+def test_a_live_source_pools_its_latest_frames(recording):
+    """Frames pushed one by one that ask for an estimate each get the model pooled over
+    the frames so far (source estimated); one that is stated keeps its own."""
+    import rodforce
+
+    frames = [np.asarray(fr["centerline"]["points"], float) for fr in recording["frames"]]
+    tracker = rodforce.Tracker(600.0, tracking={"window_frames": 4}, friction=recording[
+        "friction"], error_model={"kernel": "estimate"})
+    models = [tracker.push(p).to_dict()["fit"]["error_model"] for p in frames[:3]]
+    assert all(m["source"] == "estimated" for m in models)
+    stated = {"kernel": "white", "white_mm": 0.1}
+    fixed = rodforce.Tracker(600.0, tracking={"window_frames": 4}, error_model=stated)
+    assert fixed.push(frames[0]).to_dict()["fit"]["error_model"]["source"] == "request"
+
+
+def test_a_frame_left_asking_for_an_estimate_is_told_so():
+    """A frame that reaches the solver still asking for an estimate (its recording could
+    not resolve it) gets an error naming the field, not a silent white-noise answer."""
     seq = make_sequences(1, 1, "held_pushed", n_frames=2)[0]
     req = seq.to_request(seq.noisy_frames(np.random.default_rng(1)))
     req["frames"][0]["centerline"]["error_model"] = {"kernel": "estimate"}
