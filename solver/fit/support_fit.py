@@ -440,7 +440,11 @@ def fit_support(
     sigma2 = rss / max(n_rows - n_active_dof, 1)
     contradicted = []
     if friction.mu is not None or sliding.sliding != "unknown":
-        contradicted = friction_contradicted(Ar, yr, rss, sigma2, s_forces, friction, sliding)
+        # Against the resolution floor too: a centerline without white noise (a spline's
+        # output, fitted under its error model) leaves a residual far below any real
+        # noise, and the model's own error would then read as a contradiction.
+        contradicted = friction_contradicted(Ar, yr, rss, max(sigma2, SIGMA_FLOOR_MM**2),
+                                             s_forces, friction, sliding)
     notes += contradicted
     # Correlated residuals (smooth segmentation error, pixels) widen the intervals; no
     # centerline is known better than the resolution floor (a noise-free frame's residual
