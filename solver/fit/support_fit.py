@@ -448,9 +448,13 @@ def fit_support(
     notes += contradicted
     # Correlated residuals (smooth segmentation error, pixels) widen the intervals; no
     # centerline is known better than the resolution floor (a noise-free frame's residual
-    # is the model's own error, which the fit absorbs along poorly seen directions).
-    sigma2_ci = max(sigma2, SIGMA_FLOOR_MM**2) * correlation_factor(
-        Ar, resid_vec, H, qp.x, model.n, d, float(np.median(np.diff(model.s))))
+    # is the model's own error, which the fit absorbs along poorly seen directions). The
+    # widening is of the residual's own variance, and the floor bounds the result: the
+    # factor of a residual far below the floor (a spline's output fitted under its error
+    # model) is that of the model's tiny misfit, not of the floor.
+    sigma2_ci = max(sigma2 * correlation_factor(
+        Ar, resid_vec, H, qp.x, model.n, d, float(np.median(np.diff(model.s)))),
+        SIGMA_FLOOR_MM**2)
     rows = per_force_rows(tangents, qp.normal_dirs, friction, sliding, qp.pattern[0])
     # Callers whose positions are estimated skip these: their intervals are taken with
     # the positions profiled out (:meth:`SupportFit.with_estimated_positions`).
