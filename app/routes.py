@@ -13,6 +13,7 @@ from fastapi.security import APIKeyHeader
 
 from rodforce.app import errors, isolate
 from rodforce.app.errors import ApiError
+from rodforce.app.jsonio import FastJSONRoute, json_reply
 from rodforce.app.schemas import (
     BatchRequest,
     BatchResponse,
@@ -37,7 +38,9 @@ api_key_doc = APIKeyHeader(
 _ERR = {"model": ErrorResponse}
 ERRORS = {401: _ERR, 413: _ERR, 422: _ERR, 503: _ERR}
 
-v1 = APIRouter(prefix="/v1", dependencies=[Security(api_key_doc)], responses=ERRORS)
+# FastJSONRoute: request bodies are parsed by orjson (app.jsonio), with the same result.
+v1 = APIRouter(prefix="/v1", dependencies=[Security(api_key_doc)], responses=ERRORS,
+               route_class=FastJSONRoute)
 ops = APIRouter(tags=["operations"])
 
 
@@ -62,7 +65,7 @@ def _frames_within_limit(svc: Service, ctx: dict, n: int, noun: str) -> int:
 
 @v1.post("/estimate", response_model=EstimateResponse, tags=["estimate"],
          summary="Contact forces of one frame")
-async def estimate(body: EstimateRequest, request: Request) -> dict:
+async def estimate(body: EstimateRequest, request: Request) -> Response:
     """Where the instrument touches the wall and how hard, from one centerline."""
     svc, ctx = _svc(request), _ctx(request)
     ctx.update(nodes=body.centerline.n_points, frames=1)
@@ -72,7 +75,9 @@ async def estimate(body: EstimateRequest, request: Request) -> dict:
     ctx.update(queue_ms=round(queue_ms, 2), solve_ms=round(out.solve_ms, 2), method=out.method)
     if out.error is not None:
         raise out.error
-    return out.response
+    # Already the validated EstimateResponse (app.render): written as it is, not validated
+    # again (response_model documents it).
+    return json_reply(out.response)
 
 
 @v1.post("/estimate/batch", response_model=BatchResponse, tags=["estimate"],

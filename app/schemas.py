@@ -7,6 +7,7 @@ solver's plain :class:`rodforce.solver.problem.Problem`.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Annotated, Literal
 
@@ -58,9 +59,18 @@ class Strict(BaseModel):
 def _check_points(points: list[list[float]], field: str, min_points: int = 8) -> None:
     if len(points) < min_points:
         raise InputError(field, f"need at least {min_points} points, got {len(points)}")
-    dims = {len(p) for p in points}
+    dims = set(map(len, points))
     if len(dims) != 1 or dims.pop() not in (2, 3):
         raise InputError(field, "every point must have 2 or 3 coordinates, all the same")
+
+
+def _as_array(points: list[list[float]]) -> np.ndarray:
+    """``np.asarray(points, dtype=float)`` of points checked by :func:`_check_points` (all
+    of one length), without numpy's inspection of nested lists: 0.02 instead of 0.15 ms
+    for 532 points."""
+    n, d = len(points), len(points[0])
+    flat = np.fromiter(itertools.chain.from_iterable(points), dtype=float, count=n * d)
+    return flat.reshape(n, d)
 
 
 class ErrorModelIn(Strict):
@@ -119,6 +129,7 @@ class Centerline(Strict):
         "correlated part along the arclength); omitted: estimated from the frame and "
         "reported in fit.error_model")
     _points: list[list[float]] = PrivateAttr(default_factory=list)
+    _array: np.ndarray | None = PrivateAttr(default=None)  # _points as an (n, d) array
     _warnings: list[str] = PrivateAttr(default_factory=list)
 
     @model_validator(mode="after")
@@ -139,7 +150,8 @@ class Centerline(Strict):
         if self.units == "px" and self.pixel_spacing_mm is None:
             raise InputError("centerline.pixel_spacing_mm", "required when units is 'px'")
         scale = self.pixel_spacing_mm if self.units == "px" else 1.0
-        checks.check_points_mm(np.asarray(self._points, dtype=float) * scale, field)
+        self._array = _as_array(self._points)
+        checks.check_points_mm(self._array * scale, field)
         return self
 
     @property
@@ -157,9 +169,8 @@ class Centerline(Strict):
 
     def points_mm(self) -> np.ndarray:
         """The points in mm, in the order sent (``order`` goes to the Problem)."""
-        return to_tip_to_base_mm(
-            np.asarray(self._points, dtype=float), "tip_to_base", self.units,
-            self.pixel_spacing_mm)
+        p = np.asarray(self._points, dtype=float) if self._array is None else self._array.copy()
+        return to_tip_to_base_mm(p, "tip_to_base", self.units, self.pixel_spacing_mm)
 
 
 class RestShape(Strict):

@@ -39,12 +39,20 @@ class FrameOutcome:
 
 
 def all_finite(obj) -> bool:
+    """No NaN or infinity anywhere in a reply (nested dicts, lists, tuples)."""
     if isinstance(obj, float):
         return math.isfinite(obj)
     if isinstance(obj, dict):
-        return all(all_finite(v) for v in obj.values())
+        return all(map(all_finite, obj.values()))
     if isinstance(obj, list | tuple):
-        return all(all_finite(v) for v in obj)
+        try:
+            # A list of numbers with a finite sum has only finite members (NaN and inf
+            # carry through a sum); a sum that overflows is checked member by member.
+            if math.isfinite(sum(obj, 0.0)):
+                return True
+        except (TypeError, OverflowError):  # not all numbers; an int beyond a float
+            pass
+        return all(map(all_finite, obj))
     return True
 
 
