@@ -8,14 +8,18 @@ noise per coordinate, 532 nodes) for the methods ``known`` (true positions given
 forces), one after another (concurrency 1) and from 4 clients at once. Each client
 keeps one HTTP/1.1 connection, as a workstation would. Reports p50/p95/p99 of the
 client-side latency and frames per second, and the in-process time of
-``rodforce.solver.methods.estimate.estimate`` on the same frames, so the HTTP overhead shows.
+``rodforce.solver.methods.estimate.estimate`` on the same frames (each right after its
+request at concurrency 1, so both see the same load), so the HTTP overhead shows: for
+``known`` it is printed on its own line (HTTP p50 at concurrency 1 minus in-process p50,
+both of this run; issue 23 asks for at most 1.5 ms).
 
 Usage::
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/latency.py [--quick] [--frames N]
-        [--workers W]
+        [--workers W] [--methods known,convex,global] [--concurrency 1,4]
 
 ``--quick`` (40 frames per setting) finishes in about a minute; the default is 200.
+``--quick --methods known --concurrency 1`` measures the HTTP overhead alone (seconds).
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ sys.path.insert(0, str(ROOT))
 HOST = "127.0.0.1"  # loopback only: these scripts never listen on another interface
 SEED, NOISE_SEED, NOISE_MM = 4242, 4243, 0.1
 METHODS = ("known", "convex", "global")
+OVERHEAD_TARGET_MS = 1.5  # issue 23: HTTP p50 minus in-process p50 for known
 
 
 # -- the server ---------------------------------------------------------------------------
@@ -208,10 +213,8 @@ def run_clients(server: Server, bodies: list[bytes], clients: int) -> dict:
             "fps": statuses.get(200, 0) / wall, "cpu": (cpu_s(server.pid) - c0) / wall}
 
 
-def in_process_ms(bodies: list[dict], time_limit_ms: float = 5000.0) -> list[float]:
-    """``rodforce.solver.methods.estimate.estimate`` on the same frames, in this process (one
-    thread):
-    validation and problem building excluded, as the solver sees them."""
+def solver_problems(bodies: list[dict], time_limit_ms: float = 5000.0) -> list:
+    """The frames as the solver sees them (validated, problems built), solvers warmed."""
     import dataclasses
 
     from rodforce.app.schemas import EstimateRequest
@@ -221,12 +224,52 @@ def in_process_ms(bodies: list[dict], time_limit_ms: float = 5000.0) -> list[flo
     problems = [dataclasses.replace(EstimateRequest.model_validate(b).to_problem(),
                                     time_limit_ms=time_limit_ms) for b in bodies]
     estimate(problems[0])  # warm caches
-    out = []
-    for p in problems:
+    return problems
+
+
+def estimate_ms(problem) -> float:
+    """``rodforce.solver.methods.estimate.estimate`` on one problem, in this process (one
+    thread): validation and problem building excluded, as the solver sees them."""
+    from rodforce.solver.methods.estimate import estimate
+
+    t0 = time.perf_counter()
+    estimate(problem)
+    return (time.perf_counter() - t0) * 1e3
+
+
+def in_process_ms(bodies: list[dict], time_limit_ms: float = 5000.0) -> list[float]:
+    """:func:`estimate_ms` of every frame, one after another."""
+    return [estimate_ms(p) for p in solver_problems(bodies, time_limit_ms)]
+
+
+def run_paired(server: Server, bodies: list[bytes], problems: list) -> tuple[dict, list[float]]:
+    """Concurrency 1 with the in-process time taken in between: frame i over HTTP, then
+    frame i in this process, so that both see the same load on the machine (other jobs
+    come and go; measured one after the other, the difference of two p50s drifts by
+    milliseconds). Frames per second and server CPU count the HTTP requests' time only.
+
+    Returns the :func:`run_clients` dict (with ``paired_ms``, each frame's HTTP time
+    minus its in-process time) and the in-process times (ms)."""
+    conn = server.connect()
+    lat: list[float] = []
+    inproc: list[float] = []
+    paired: list[float] = []  # HTTP minus in-process, frame by frame
+    statuses: dict[int, int] = {}
+    busy, c0 = 0.0, cpu_s(server.pid)
+    for body, problem in zip(bodies, problems, strict=True):
         t0 = time.perf_counter()
-        estimate(p)
-        out.append((time.perf_counter() - t0) * 1e3)
-    return out
+        status, _ = request(conn, "POST", "/v1/estimate", body)
+        dt = time.perf_counter() - t0
+        busy += dt
+        statuses[status] = statuses.get(status, 0) + 1
+        inproc.append(estimate_ms(problem))
+        if status == 200:
+            lat.append(dt * 1e3)
+            paired.append(dt * 1e3 - inproc[-1])
+    conn.close()
+    res = {"latency_ms": lat, "statuses": statuses, "wall_s": busy, "paired_ms": paired,
+           "fps": statuses.get(200, 0) / busy, "cpu": (cpu_s(server.pid) - c0) / busy}
+    return res, inproc
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -235,23 +278,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=None, help="frames per setting (200)")
     ap.add_argument("--workers", type=int, default=None, help="server worker threads")
     ap.add_argument("--concurrency", default="1,4")
+    ap.add_argument("--methods", default=",".join(METHODS),
+                    help="comma-separated, of " + ", ".join(METHODS))
     args = ap.parse_args(argv)
     n = args.frames or (40 if args.quick else 200)
     levels = [int(c) for c in args.concurrency.split(",")]
+    methods = [m for m in args.methods.split(",") if m]
+    if not methods or set(methods) - set(METHODS):
+        ap.error(f"--methods: choose from {', '.join(METHODS)}")
     t_start = time.perf_counter()
     frames = frame_bodies(n)
-    encoded = {m: [json.dumps(b).encode() for b in frames[m]] for m in METHODS}
+    encoded = {m: [json.dumps(b).encode() for b in frames[m]] for m in methods}
     rows = []
     with Server(workers=args.workers) as srv:
         ready = json.loads(request(srv.connect(), "GET", "/readyz")[1])
         conn = srv.connect()
-        for m in METHODS:  # one unmeasured request per method: connection and caches
+        for m in methods:  # one unmeasured request per method: connection and caches
             request(conn, "POST", "/v1/estimate", encoded[m][0])
         conn.close()
-        for m in METHODS:
+        inproc: dict[str, list[float]] = {}
+        for m in methods:
             for c in levels:
-                rows.append((m, c, run_clients(srv, encoded[m], c)))
-    inproc = {m: in_process_ms(frames[m]) for m in METHODS}
+                if c == 1:  # in-process times interleaved with these requests
+                    res, inproc[m] = run_paired(srv, encoded[m], solver_problems(frames[m]))
+                else:
+                    res = run_clients(srv, encoded[m], c)
+                rows.append((m, c, res))
+    for m in methods:
+        if m not in inproc:  # no concurrency-1 row
+            inproc[m] = in_process_ms(frames[m])
 
     print("# Latency over HTTP (benchmarks/latency.py)")
     print()
@@ -262,7 +317,8 @@ def main(argv: list[str] | None = None) -> int:
           "Latency is client-side wall time per request on a kept-alive connection; "
           "in-process is `rodforce.solver.methods.estimate.estimate` on the same frames in "
           "one thread "
-          "(no HTTP, no validation). HTTP overhead = HTTP p50 at concurrency 1 minus "
+          "(no HTTP, no validation), each frame right after its request at concurrency 1. "
+          "HTTP overhead = HTTP p50 at concurrency 1 minus "
           "in-process p50. Server CPU = the server process's CPU time over the wall time "
           "(1.0 = one core busy). Single-threaded BLAS.")
     print()
@@ -278,6 +334,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {m} | {c} | {res['statuses'].get(200, 0)} | {p50:.1f} | {p95:.1f} | "
               f"{p99:.1f} | {res['fps']:.1f} | {i50:.1f} | {i95:.1f} | {i99:.1f} | "
               f"{overhead} | {res['cpu']:.2f} | {other or 0} |")
+    for m, c, res in rows:
+        if m == "known" and c == 1:
+            p50, i50 = percentiles(res["latency_ms"])[0], percentiles(inproc[m])[0]
+            verdict = "met" if p50 - i50 <= OVERHEAD_TARGET_MS else "not met"
+            print()
+            print(f"HTTP overhead, known: HTTP p50 {p50:.2f} ms - in-process p50 {i50:.2f} ms "
+                  f"= {p50 - i50:.2f} ms (target <= {OVERHEAD_TARGET_MS} ms: {verdict}); "
+                  f"median of the frames' own differences "
+                  f"{percentiles(res['paired_ms'])[0]:.2f} ms.")
     print()
     print(f"Total wall time {time.perf_counter() - t_start:.0f} s.")
     failed = any(set(res["statuses"]) - {200} for _, _, res in rows)
