@@ -7,6 +7,7 @@ mN or N·mm²; arclength ``s`` is measured from the distal tip.
 
 from __future__ import annotations
 
+import math
 import typing
 from dataclasses import dataclass, field, replace
 from typing import Literal
@@ -325,7 +326,7 @@ def _number(value: float, scale: float | None = None) -> float:
     """``value`` to :data:`SIGNIFICANT_DIGITS` digits, and 0 below 1e-9 of ``scale``
     (a tangential part of 5e-14 mN beside 70 mN is rounding, not a force)."""
     v = float(value)
-    if not np.isfinite(v):
+    if not math.isfinite(v):  # math's, not numpy's: ~330 numbers a reply
         return v
     if scale is not None and abs(v) < 1e-9 * abs(scale):
         return 0.0
