@@ -11,10 +11,12 @@ it needs the forces' columns as fixed effects, so a frame is solved in passes:
    first pass's answer stands;
 3. otherwise the method again under the estimated model (generalized least squares:
    whitened data and design, the count rule and intervals under the same covariance);
-4. the model re-estimated on that support; when the count changed and the model moved
-   (σ_c or ℓ by more than :data:`MOVED`), one more pass under it.
+4. the model re-estimated on that support: white there, the first pass's answer stands;
+   moved (σ_c or ℓ by more than :data:`MOVED`), one more pass under it.
 
-The same functions serve sequences (:mod:`rodforce.solver.methods.sequence_frames`).
+Sequence frames are fitted under their model by :func:`under_noise` too
+(:mod:`rodforce.solver.methods.sequence_frames`); recordings and live sources estimate
+theirs over frames (:mod:`rodforce.solver.methods.noise_recording`).
 """
 
 from __future__ import annotations
@@ -41,13 +43,6 @@ MAX_PASSES = 3
 """Solves of one frame at most (one white, up to two under an estimated model)."""
 MOVED = 0.25
 """Relative change of σ_c or ℓ between passes that is worth another pass."""
-OCCAM = 3.0
-"""The first estimate's penalty per force, in count-rule penalties: a search under white
-noise fits a smooth error with small extra forces that beat the correlated model by
-more than one penalty each (by ~35 −2 log L on a planar frame with two of them), so the
-first estimate asks more of a force before it takes it as real. It only decides where
-the passes under a correlated model start; the last word is the plain penalty on the
-support those passes find."""
 
 
 def estimate_for(model: RodModel, s_forces_mm: np.ndarray, lin: Linearization | None = None,
@@ -87,11 +82,10 @@ def under_noise(model: RodModel, noise: NoiseModel, basis: SineBasis | None = No
     return model.with_noise(noise, None)
 
 
-def result_estimate(model: RodModel, result: Result, basis: SineBasis | None = None,
-                    sparsity: float = 1.0) -> tuple[NoiseModel, SineBasis]:
+def result_estimate(model: RodModel, result: Result, basis: SineBasis | None = None
+                    ) -> tuple[NoiseModel, SineBasis]:
     """:func:`estimate_for` on ``result``'s forces, linearized on its fitted shape; the
-    forces of a search compete as subsets (``known``'s are given), each force costing
-    ``sparsity`` times the count rule's penalty."""
+    forces of a search compete as subsets (``known``'s are given)."""
     lin = (model.relinearize(np.asarray(result.fitted_points_mm, dtype=float))
            if result.fitted_points_mm is not None else None)
     tau = None
@@ -99,7 +93,6 @@ def result_estimate(model: RodModel, result: Result, basis: SineBasis | None = N
         tau = (result.certificate or {}).get("count_penalty")
         tau = float(tau) if tau is not None else count_penalty(
             max(int(model.cl.length_mm), 2), model.dim)
-        tau *= sparsity
     return estimate_for(model, [f.s_mm for f in result.forces], lin, basis, tau)
 
 
@@ -129,7 +122,7 @@ def solve_under_noise(problem: Problem, model: RodModel, solve: SolveFn,
         return solve(problem, m, None), m, stated
     t0 = time.perf_counter()
     white_result = solve(problem, model, first)
-    noise, basis = result_estimate(model, white_result, sparsity=1.0)
+    noise, basis = result_estimate(model, white_result)
     white = NoiseModel("white", float(model.cl.noise_sigma_mm),
                        lr_statistic=noise.lr_statistic)
     if not noise.correlated:
@@ -142,7 +135,7 @@ def solve_under_noise(problem: Problem, model: RodModel, solve: SolveFn,
             attempt = replace(problem, time_limit_ms=max(left, 0.25 * problem.time_limit_ms))
         m = under_noise(model, used, basis)
         result = solve(attempt, m, None)
-        new, _ = result_estimate(model, result, basis, sparsity=1.0)
+        new, _ = result_estimate(model, result, basis)
         if not new.correlated:
             # On the support found under it, the correlated part is not significant:
             # the white answer stands.
