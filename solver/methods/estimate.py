@@ -93,6 +93,13 @@ def estimate(problem: Problem) -> Result:
     RuntimeError
         Every attempt of the fallback chain failed (the message lists them).
     """
+    return estimate_with_model(problem)[0]
+
+
+def estimate_with_model(problem: Problem) -> tuple[Result, RodModel]:
+    """:func:`estimate`, with the rod model the answer was fitted on (oriented as the
+    answer's points, under its error model): for callers that go on with the frame's
+    rows, such as the pooled error-model estimate."""
     load_methods()  # first call only: imports are not the frame's time
     t0 = time.perf_counter()
     problem.validate()
@@ -112,7 +119,7 @@ def estimate(problem: Problem) -> Result:
     result.point_noise_mm = point_noise_mm(model)
     result.point_order, result.point_order_source = o.point_order, o.source
     result.time_ms = (time.perf_counter() - t0) * 1e3
-    return result
+    return result, model
 
 
 # -- fallback chain ----------------------------------------------------------------------

@@ -7,7 +7,7 @@ it needs the forces' columns as fixed effects, so a frame is solved in passes:
 
 1. the method under white noise (the model-free σ of the points), as before;
 2. REML of the error model with that support's columns and the anchor's as fixed effects
-   (:func:`estimate_for`). White noise kept (the likelihood-ratio test fails): done, the
+   (:func:`result_estimate`). White noise kept (the likelihood-ratio test fails): done, the
    first pass's answer stands;
 3. otherwise the method again under the estimated model (generalized least squares:
    whitened data and design, the count rule and intervals under the same covariance);
@@ -21,7 +21,6 @@ theirs over frames (:mod:`rodforce.solver.methods.noise_recording`).
 
 from __future__ import annotations
 
-import itertools
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -34,9 +33,10 @@ from rodforce.solver.model.noise_model import (
     SineBasis,
     estimate_noise,
     select_noise,
+    subsets,
     whitening,
 )
-from rodforce.solver.model.rod import Linearization, RodModel
+from rodforce.solver.model.rod import RodModel
 from rodforce.solver.problem import Problem, Result
 
 MAX_PASSES = 3
@@ -45,29 +45,12 @@ MOVED = 0.25
 """Relative change of σ_c or ℓ between passes that is worth another pass."""
 
 
-def estimate_for(model: RodModel, s_forces_mm: np.ndarray, lin: Linearization | None = None,
-                 basis: SineBasis | None = None, tau: float | None = None
-                 ) -> tuple[NoiseModel, SineBasis]:
-    """The error model of ``model``'s points with forces at ``s_forces_mm`` (K,) mm on
-    ``lin`` (default: the first linearization) and the anchor's nuisance columns as
-    fixed effects. ``model`` must be the white one (its rows not whitened).
-
-    With ``tau`` (the count rule's penalty per force, −2 log L units), the forces are
-    not all taken as given: every subset of them competes, each with white and with
-    correlated error (:func:`rodforce.solver.model.noise_model.select_noise`). A search
-    under white noise adds forces that soak up a smooth error; without them the error
-    shows, and the subset that pays its penalty is the one the model is estimated on.
-    """
-    lin = lin or model.first_linearization()
-    s = np.sort(np.asarray(s_forces_mm, dtype=float))
-    d = model.dim
-    A = model.design(lin, s) if len(s) else np.zeros((model.n * d, 0))
-    R = (model.y - model.offset(lin)).reshape(model.n, d)
-    if tau is None or len(s) == 0:
-        return estimate_noise(R, np.concatenate([A, model.N], 1), model.s, basis)
-    sets = [c for k in range(len(s) + 1) for c in itertools.combinations(range(len(s)), k)]
-    choice, basis = select_noise(R, sets, A, model.N, model.s, tau, basis)
-    return choice.noise, basis
+def points_white(model: RodModel, source: str = "points",
+                 lr_statistic: float | None = None) -> NoiseModel:
+    """White noise of ``model``'s points' own model-free σ: the default (``points``), or
+    what an estimate that kept white noise reports (``estimated``)."""
+    return NoiseModel("white", float(model.cl.noise_sigma_mm), source=source,
+                      lr_statistic=lr_statistic)
 
 
 def under_noise(model: RodModel, noise: NoiseModel, basis: SineBasis | None = None) -> RodModel:
@@ -82,18 +65,42 @@ def under_noise(model: RodModel, noise: NoiseModel, basis: SineBasis | None = No
     return model.with_noise(noise, None)
 
 
-def result_estimate(model: RodModel, result: Result, basis: SineBasis | None = None
-                    ) -> tuple[NoiseModel, SineBasis]:
-    """:func:`estimate_for` on ``result``'s forces, linearized on its fitted shape; the
-    forces of a search compete as subsets (``known``'s are given)."""
+def result_evidence(model: RodModel, result: Result
+                    ) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """What ``result`` tells of ``model``'s error (``model`` the white one, its rows not
+    whitened): ``R`` (n, d) the points minus the force-independent offset (mm), ``A``
+    (n*d, K*d) the design of its forces on its fitted shape, and the count rule's
+    penalty τ, None when the forces were given (``known``)."""
     lin = (model.relinearize(np.asarray(result.fitted_points_mm, dtype=float))
-           if result.fitted_points_mm is not None else None)
+           if result.fitted_points_mm is not None else model.first_linearization())
+    s = np.sort([f.s_mm for f in result.forces])
+    d = model.dim
+    A = model.design(lin, s) if len(s) else np.zeros((model.n * d, 0))
     tau = None
     if result.method != "known":
         tau = (result.certificate or {}).get("count_penalty")
         tau = float(tau) if tau is not None else count_penalty(
-            max(int(model.cl.length_mm), 2), model.dim)
-    return estimate_for(model, [f.s_mm for f in result.forces], lin, basis, tau)
+            max(int(model.cl.length_mm), 2), d)
+    return (model.y - model.offset(lin)).reshape(model.n, d), A, tau
+
+
+def result_estimate(model: RodModel, result: Result, basis: SineBasis | None = None
+                    ) -> tuple[NoiseModel, SineBasis]:
+    """The error model of ``model``'s points with ``result``'s forces and the anchor's
+    nuisance columns as fixed effects (:func:`result_evidence`).
+
+    The forces of a search are not all taken as given: every subset of them competes,
+    each with white and with correlated error
+    (:func:`rodforce.solver.model.noise_model.select_noise`). A search under white noise
+    adds forces that soak up a smooth error; without them the error shows. ``known``'s
+    forces are given.
+    """
+    R, A, tau = result_evidence(model, result)
+    if tau is None or A.shape[1] == 0:
+        return estimate_noise(R, np.concatenate([A, model.N], 1), model.s, basis)
+    choice, basis = select_noise(R, subsets(A.shape[1] // model.dim), A, model.N, model.s,
+                                 tau, basis)
+    return choice.noise, basis
 
 
 def _moved(a: NoiseModel, b: NoiseModel) -> bool:
@@ -115,7 +122,7 @@ def solve_under_noise(problem: Problem, model: RodModel, solve: SolveFn,
     later passes get the time left of ``problem.time_limit_ms``."""
     stated = problem.stated_noise()
     if stated is None:
-        white = NoiseModel("white", float(model.cl.noise_sigma_mm), source="points")
+        white = points_white(model)
         return solve(problem, model, first), model.with_noise(white, None), white
     if stated != "estimate":
         m = under_noise(model, stated)
@@ -123,8 +130,7 @@ def solve_under_noise(problem: Problem, model: RodModel, solve: SolveFn,
     t0 = time.perf_counter()
     white_result = solve(problem, model, first)
     noise, basis = result_estimate(model, white_result)
-    white = NoiseModel("white", float(model.cl.noise_sigma_mm),
-                       lr_statistic=noise.lr_statistic)
+    white = points_white(model, "estimated", noise.lr_statistic)
     if not noise.correlated:
         return white_result, model.with_noise(white, None), white
     used, result, m = noise, white_result, model

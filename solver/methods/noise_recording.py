@@ -19,9 +19,8 @@ from dataclasses import replace
 import numpy as np
 
 from rodforce.errors import SOLVE_FAILURES, InputError
-from rodforce.solver.methods.estimate import estimate
-from rodforce.solver.methods.input_checks import orient
-from rodforce.solver.model.count_rule import count_penalty
+from rodforce.solver.methods.estimate import estimate_with_model
+from rodforce.solver.methods.noise import result_evidence
 from rodforce.solver.model.noise_pool import FrameEvidence, pooled_noise
 from rodforce.solver.problem import NoiseModel, Problem
 
@@ -30,20 +29,10 @@ MAX_FRAMES = 32
 
 
 def frame_evidence(problem: Problem) -> FrameEvidence:
-    """One frame's evidence: its white-noise answer's forces on its fitted shape."""
-    white = replace(problem, error_model=None)
-    result = estimate(white)
-    model = orient(white).model
-    lin = (model.relinearize(np.asarray(result.fitted_points_mm, dtype=float))
-           if result.fitted_points_mm is not None else model.first_linearization())
-    s = np.sort([f.s_mm for f in result.forces])
-    d = model.dim
-    A = model.design(lin, s) if len(s) else np.zeros((model.n * d, 0))
-    tau = None
-    if result.method != "known":
-        tau = (result.certificate or {}).get("count_penalty")
-        tau = float(tau) if tau is not None else count_penalty(max(int(model.cl.length_mm), 2), d)
-    R = (model.y - model.offset(lin)).reshape(model.n, d)
+    """One frame's evidence: its white-noise answer's forces on its fitted shape
+    (:func:`rodforce.solver.methods.noise.result_evidence`)."""
+    result, model = estimate_with_model(replace(problem, error_model=None))
+    R, A, tau = result_evidence(model, result)
     return FrameEvidence(R, A, model.N, model.s, tau)
 
 

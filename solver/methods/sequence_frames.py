@@ -31,12 +31,12 @@ from rodforce.solver.methods.common import point_noise_mm
 from rodforce.solver.methods.estimate import check_grid_size
 from rodforce.solver.methods.global_search import grid_count_tau
 from rodforce.solver.methods.input_checks import Oriented, input_notes, orient
-from rodforce.solver.methods.noise import under_noise
+from rodforce.solver.methods.noise import points_white, under_noise
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
 from rodforce.solver.model.design import build_grid_system
 from rodforce.solver.model.grid import GridSystem
 from rodforce.solver.model.rod import RodModel
-from rodforce.solver.problem import NoiseModel, Problem
+from rodforce.solver.problem import Problem
 from rodforce.solver.search.bounds import enumerate_unconstrained
 from rodforce.solver.search.polish import Polished, polish
 from rodforce.solver.uncertainty.intervals import correlation_factor
@@ -338,7 +338,7 @@ def sequence_noise(problem: Problem, model: RodModel) -> RodModel:
                          "'estimate' needs the recording's frames to pool over; this "
                          "frame could not be solved to give its part")
     if stated is None:
-        stated = NoiseModel("white", float(model.cl.noise_sigma_mm), source="points")
+        stated = points_white(model)
     return under_noise(model, stated)
 
 

@@ -42,6 +42,7 @@ against white noise exceeds :data:`LR_THRESHOLD`.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -172,11 +173,14 @@ class Moments:
 
     @classmethod
     def of(cls, basis: SineBasis, R: np.ndarray, X: np.ndarray) -> Moments:
-        n, d, p = X.shape
+        """Of data R (n, d) and fixed effects X (n*d, p) on node-major rows, X's columns
+        scaled to unit norm (the likelihood does not depend on their scale)."""
+        n, d = R.shape
+        X = X / np.maximum(np.linalg.norm(X, axis=0), 1e-300)[None, :]
+        p = X.shape[1]
         return cls(basis.phi.T @ R,
                    (basis.phi.T @ X.reshape(n, d * p)).reshape(-1, d, p),
-                   X.reshape(n * d, p).T @ X.reshape(n * d, p),
-                   X.reshape(n * d, p).T @ R.reshape(-1), float(np.sum(R * R)), n, d, p)
+                   X.T @ X, X.T @ R.reshape(-1), float(np.sum(R * R)), n, d, p)
 
 
 def profiles(basis: SineBasis, kernel: str, ell: float, mo: Moments,
@@ -230,6 +234,29 @@ def fixed_ml(basis: SineBasis, kernel: str, ell: float, mo: Moments, rho: float)
     return float(profiles(basis, kernel, ell, mo, np.array([rho]))[1][0])
 
 
+def profile_grid(basis: SineBasis, kernel: str, mo: Moments,
+                 lengths: np.ndarray | tuple = LENGTH_GRID_MM, restricted: bool = True
+                 ) -> np.ndarray:
+    """−2 log L (lengths, ρ of :data:`RHO_GRID`), restricted (REML) or full (ML)."""
+    k = 0 if restricted else 1
+    return np.array([profiles(basis, kernel, ell, mo, RHO_GRID)[k] for ell in lengths])
+
+
+def grid_minimum(vals: np.ndarray) -> tuple[float, int, int, float, float]:
+    """The correlated minimum (ρ > 0) of a (:data:`LENGTH_GRID_MM`, :data:`RHO_GRID`)
+    table: ``(value, i, j, ℓ, ρ)``, j indexing the full ρ grid, ℓ and ρ refined by
+    parabolas in their logarithms."""
+    i, j = np.unravel_index(np.argmin(vals[:, 1:]), vals[:, 1:].shape)
+    i, j = int(i), int(j) + 1
+    return (float(vals[i, j]), i, j, parabola_log(LENGTH_GRID_MM, vals[:, j], i),
+            parabola_log(RHO_GRID[1:], vals[i, 1:], j - 1))
+
+
+def subsets(k: int) -> list[tuple[int, ...]]:
+    """Every subset of ``k`` forces, smallest first."""
+    return [c for m in range(k + 1) for c in itertools.combinations(range(k), m)]
+
+
 def select_noise(R: np.ndarray, sets: list[tuple[int, ...]], A: np.ndarray, N: np.ndarray,
                  s_mm: np.ndarray, tau: float, basis: SineBasis | None = None
                  ) -> tuple[Choice, SineBasis]:
@@ -260,74 +287,78 @@ def select_noise(R: np.ndarray, sets: list[tuple[int, ...]], A: np.ndarray, N: n
     tau : float
         The count rule's penalty (−2 log L units).
     """
-    n, d = R.shape
     basis = basis or SineBasis(s_mm)
-    cache: dict[tuple[int, ...], tuple[Moments, np.ndarray]] = {}
+    return choose_set(FixedEffects(R, A, N, basis), sets, tau), basis
 
-    def moments(keep):
-        if keep not in cache:
-            X = np.concatenate([A[:, [k * d + c for k in keep for c in range(d)]], N], 1)
-            Xn = X / np.maximum(np.linalg.norm(X, axis=0), 1e-300)[None, :]
-            cache[keep] = (Moments.of(basis, R, Xn.reshape(n, d, -1)), X)
-        return cache[keep]
 
-    screen = {}
-    for keep in sets:
-        mo, _ = moments(keep)
-        screen[keep] = np.array([profiles(basis, "squared_exponential", ell, mo, RHO_GRID)[1]
-                                 for ell in SCREEN_LENGTHS_MM])
-    sizes = sorted({len(k) for k in sets})
-    chosen = None
-    for K in sizes:
+def choose_set(effects: FixedEffects, sets: list[tuple[int, ...]], tau: float) -> Choice:
+    """:func:`select_noise` on fixed effects whose moments may already be cached."""
+    basis, R = effects.basis, effects.R
+    screen = {keep: effects.screen(keep) for keep in sets}
+    chosen = max(sets, key=len)
+    for K in sorted({len(k) for k in sets}):
         best = min((k for k in sets if len(k) == K), key=lambda k: screen[k][:, 1:].min())
-        ell, rho = _reml_se(basis, moments(best)[0])
-        here = fixed_ml(basis, "squared_exponential", ell, moments(best)[0], rho)
-        bigger = [k for k in sets if len(k) == K + 1 and set(best) <= set(k)]
-        gains = [here - fixed_ml(basis, "squared_exponential", ell, moments(k)[0], rho)
-                 for k in bigger]
+        _, _, _, ell, rho = grid_minimum(profile_grid(basis, "squared_exponential",
+                                                      effects.moments(best)))
+        here = fixed_ml(basis, "squared_exponential", ell, effects.moments(best), rho)
+        gains = [here - fixed_ml(basis, "squared_exponential", ell, effects.moments(k), rho)
+                 for k in sets if len(k) == K + 1 and set(best) <= set(k)]
         if not gains or max(gains) <= tau:
             chosen = best
             break
-    chosen = chosen if chosen is not None else max(sets, key=len)
-    mo, X = moments(chosen)
-    sc = screen[chosen]
     scores = [(float(screen[k][0, 0]), float(screen[k][:, 1:].min())) for k in sets]
-    k = sets.index(chosen)
-    if sc[:, 1:].min() + LR_THRESHOLD >= sc[0, 0]:
-        return Choice(k, _white(basis, R, X, float(sc[0, 0] - sc[:, 1:].min())), scores), basis
-    return Choice(k, _reml_fit(basis, mo, R, X), scores), basis
+    return Choice(sets.index(chosen), _decide(basis, effects.moments(chosen), R,
+                                              effects.design(chosen), screen[chosen]),
+                  scores)
 
 
-def _reml_se(basis: SineBasis, mo: Moments) -> tuple[float, float]:
-    """REML (ℓ, ρ) of the squared exponential on the grids, refined by parabolas."""
-    vals = np.array([profiles(basis, "squared_exponential", ell, mo, RHO_GRID)[0]
-                     for ell in LENGTH_GRID_MM])
-    i, j = np.unravel_index(np.argmin(vals[:, 1:]), vals[:, 1:].shape)
-    return (parabola_log(LENGTH_GRID_MM, vals[:, j + 1], int(i)),
-            parabola_log(RHO_GRID[1:], vals[i, 1:], int(j)))
+class FixedEffects:
+    """A frame's data and the fixed-effect sets made of some of its forces' columns and
+    its nuisance columns, with their REML moments cached per set."""
+
+    def __init__(self, R: np.ndarray, A: np.ndarray, N: np.ndarray, basis: SineBasis):
+        self.R, self.A, self.N, self.basis = R, A, N, basis
+        self._cache: dict[tuple[int, ...], tuple[Moments, np.ndarray]] = {}
+
+    def _get(self, keep: tuple[int, ...]) -> tuple[Moments, np.ndarray]:
+        if keep not in self._cache:
+            d = self.R.shape[1]
+            X = np.concatenate([self.A[:, [k * d + c for k in keep for c in range(d)]],
+                                self.N], 1)
+            self._cache[keep] = (Moments.of(self.basis, self.R, X), X)
+        return self._cache[keep]
+
+    def moments(self, keep: tuple[int, ...]) -> Moments:
+        return self._get(keep)[0]
+
+    def design(self, keep: tuple[int, ...]) -> np.ndarray:
+        """X (n*d, p): the columns of the forces ``keep`` and the nuisance columns."""
+        return self._get(keep)[1]
+
+    def screen(self, keep: tuple[int, ...]) -> np.ndarray:
+        """ML of the squared exponential at :data:`SCREEN_LENGTHS_MM` (lengths, ρ)."""
+        return profile_grid(self.basis, "squared_exponential", self.moments(keep),
+                            SCREEN_LENGTHS_MM, restricted=False)
 
 
-def _white(basis: SineBasis, R: np.ndarray, X: np.ndarray, stat: float) -> NoiseModel:
-    return NoiseModel("white", profiled_sigma(basis, None, 0.0, R, X, 0.0),
-                      lr_statistic=max(stat, 0.0))
+def _decide(basis: SineBasis, mo: Moments, R: np.ndarray, X: np.ndarray,
+            screen: np.ndarray) -> NoiseModel:
+    """White noise unless the correlated screen beats it by :data:`LR_THRESHOLD`, else
+    the REML fit."""
+    stat = float(screen[0, 0] - screen[:, 1:].min())
+    if stat <= LR_THRESHOLD:
+        return NoiseModel("white", profiled_sigma(basis, None, 0.0, R, X, 0.0),
+                          lr_statistic=max(stat, 0.0))
+    return _reml_fit(basis, mo, R, X)
 
 
 def _reml_fit(basis: SineBasis, mo: Moments, R: np.ndarray, X: np.ndarray) -> NoiseModel:
     """REML of (kernel, ℓ, ρ, σ_w) on the grids, refined by parabolas in log ℓ, log ρ."""
-    best = (np.inf, None, 0, 0)
-    white = None
-    by_kernel = {}
-    for kernel in ESTIMATED_KERNELS:
-        vals = np.array([profiles(basis, kernel, ell, mo, RHO_GRID)[0]
-                         for ell in LENGTH_GRID_MM])  # (lengths, rhos)
-        white = vals[0, 0] if white is None else white
-        by_kernel[kernel] = vals
-        i, j = np.unravel_index(np.argmin(vals[:, 1:]), vals[:, 1:].shape)
-        if vals[i, j + 1] < best[0]:
-            best = (float(vals[i, j + 1]), kernel, int(i), int(j) + 1)
-    value, kernel, i, j = best
-    ell = parabola_log(LENGTH_GRID_MM, by_kernel[kernel][:, j], i)
-    rho = parabola_log(RHO_GRID[1:], by_kernel[kernel][i, 1:], j - 1)
+    tables = {k: profile_grid(basis, k, mo) for k in ESTIMATED_KERNELS}
+    fits = {k: grid_minimum(v) for k, v in tables.items()}
+    kernel = min(fits, key=lambda k: fits[k][0])
+    value, _, _, ell, rho = fits[kernel]
+    white = tables[ESTIMATED_KERNELS[0]][0, 0]
     sw = profiled_sigma(basis, kernel, ell, R, X, rho)
     return NoiseModel(kernel, sw, sw * float(np.sqrt(rho)), ell, "estimated",
                       float(white - value))
@@ -337,15 +368,11 @@ def estimate_noise(R: np.ndarray, X: np.ndarray, s_mm: np.ndarray,
                    basis: SineBasis | None = None) -> tuple[NoiseModel, SineBasis]:
     """The error model with the fixed effects ``X`` (n*d, p) all taken as given: white
     unless correlated error beats it by :data:`LR_THRESHOLD`, then REML."""
-    n, d = R.shape
     basis = basis or SineBasis(s_mm)
-    Xn = X / np.maximum(np.linalg.norm(X, axis=0), 1e-300)[None, :]
-    mo = Moments.of(basis, R, Xn.reshape(n, d, -1))
-    sc = np.array([profiles(basis, "squared_exponential", ell, mo, RHO_GRID)[1]
-                   for ell in SCREEN_LENGTHS_MM])
-    if sc[:, 1:].min() + LR_THRESHOLD >= sc[0, 0]:
-        return _white(basis, R, X, float(sc[0, 0] - sc[:, 1:].min())), basis
-    return _reml_fit(basis, mo, R, X), basis
+    mo = Moments.of(basis, R, X)
+    screen = profile_grid(basis, "squared_exponential", mo, SCREEN_LENGTHS_MM,
+                          restricted=False)
+    return _decide(basis, mo, R, X, screen), basis
 
 
 def parabola_log(grid: np.ndarray, vals: np.ndarray, i: int) -> float:

@@ -21,23 +21,21 @@ likelihood-ratio statistic against white noise exceeds
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from rodforce.solver.model.noise_model import (
     ESTIMATED_KERNELS,
-    LENGTH_GRID_MM,
     LR_THRESHOLD,
-    RHO_GRID,
-    Moments,
+    FixedEffects,
     SineBasis,
+    choose_set,
     fixed_ml,
-    parabola_log,
+    grid_minimum,
+    profile_grid,
     profiled_sigma,
-    profiles,
-    select_noise,
+    subsets,
 )
 from rodforce.solver.problem import NoiseModel
 
@@ -68,58 +66,44 @@ class FrameEvidence:
     N: np.ndarray
     s_mm: np.ndarray
     tau: float | None
-    basis: SineBasis = field(init=False)
+    effects: FixedEffects = field(init=False, repr=False)
     keep: tuple[int, ...] = field(init=False)
-    _cache: dict = field(default_factory=dict, init=False, repr=False)
+    _reml: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.basis = SineBasis(self.s_mm)
+        self.effects = FixedEffects(self.R, self.A, self.N, SineBasis(self.s_mm))
         self.keep = tuple(range(self.forces))
         if self.tau is not None and self.forces:
             # Start from the frame's own choice (its own error model): a start from all
             # the forces would pool the parameters of frames whose extra forces soaked
             # the error up, and stay there.
-            subsets = self.subsets()
-            choice, _ = select_noise(self.R, subsets, self.A, self.N, self.s_mm, self.tau,
-                                     self.basis)
-            self.keep = subsets[choice.index]
+            sets = subsets(self.forces)
+            self.keep = sets[choose_set(self.effects, sets, self.tau).index]
 
-    def subsets(self) -> list[tuple[int, ...]]:
-        return [c for k in range(self.forces + 1)
-                for c in itertools.combinations(range(self.forces), k)]
+    @property
+    def basis(self) -> SineBasis:
+        return self.effects.basis
 
     @property
     def forces(self) -> int:
         return self.A.shape[1] // self.R.shape[1]
 
-    def moments(self, keep: tuple[int, ...]) -> Moments:
-        if keep not in self._cache:
-            n, d = self.R.shape
-            X = np.concatenate([self.A[:, [k * d + c for k in keep for c in range(d)]],
-                                self.N], 1)
-            Xn = X / np.maximum(np.linalg.norm(X, axis=0), 1e-300)[None, :]
-            self._cache[keep] = (Moments.of(self.basis, self.R, Xn.reshape(n, d, -1)), X)
-        return self._cache[keep][0]
-
-    def design(self, keep: tuple[int, ...]) -> np.ndarray:
-        self.moments(keep)
-        return self._cache[keep][1]
-
     def reml(self, kernel: str) -> np.ndarray:
-        """−2 log L_R (lengths, ρ) on the current support."""
-        mo = self.moments(self.keep)
-        return np.array([profiles(self.basis, kernel, ell, mo, RHO_GRID)[0]
-                         for ell in LENGTH_GRID_MM])
+        """−2 log L_R (lengths, ρ) on the current support (cached per support)."""
+        key = (self.keep, kernel)
+        if key not in self._reml:
+            self._reml[key] = profile_grid(self.basis, kernel, self.effects.moments(self.keep))
+        return self._reml[key]
 
     def choose_support(self, kernel: str, ell: float, rho: float) -> None:
         """The count rule at fixed (kernel, ℓ, ρ) over subsets of the frame's forces."""
         if self.tau is None or self.forces == 0:
             return
-        subsets = self.subsets()
-        ml = {c: fixed_ml(self.basis, kernel, ell, self.moments(c), rho) for c in subsets}
+        sets = subsets(self.forces)
+        ml = {c: fixed_ml(self.basis, kernel, ell, self.effects.moments(c), rho) for c in sets}
         for K in range(self.forces + 1):
-            best = min((c for c in subsets if len(c) == K), key=ml.__getitem__)
-            gains = [ml[best] - ml[c] for c in subsets
+            best = min((c for c in sets if len(c) == K), key=ml.__getitem__)
+            gains = [ml[best] - ml[c] for c in sets
                      if len(c) == K + 1 and set(best) <= set(c)]
             if not gains or max(gains) <= self.tau:
                 self.keep = best
@@ -133,18 +117,12 @@ def pooled_noise(frames: list[FrameEvidence], rounds: int = ROUNDS) -> NoiseMode
         raise ValueError("no frames to estimate an error model from")
     best = None
     for r in range(rounds):
-        fits = {}
-        for kernel in ESTIMATED_KERNELS:
-            total = sum(f.reml(kernel) for f in frames)
-            i, j = np.unravel_index(np.argmin(total[:, 1:]), total[:, 1:].shape)
-            fits[kernel] = (float(total[i, j + 1]), int(i), int(j) + 1, total)
+        totals = {k: sum(f.reml(k) for f in frames) for k in ESTIMATED_KERNELS}
+        fits = {k: grid_minimum(v) for k, v in totals.items()}
         kernel = min(fits, key=lambda k: fits[k][0])
-        value, i, j, total = fits[kernel]
-        ell = parabola_log(LENGTH_GRID_MM, total[:, j], i)
-        rho = parabola_log(RHO_GRID[1:], total[i, 1:], j - 1)
-        stat = float(total[0, 0] - value)
+        value, _, _, ell, rho = fits[kernel]
+        best = (kernel, ell, rho, float(totals[kernel][0, 0] - value))
         previous = [f.keep for f in frames]
-        best = (kernel, ell, rho, stat)
         if r == rounds - 1:
             break
         for f in frames:
@@ -152,12 +130,12 @@ def pooled_noise(frames: list[FrameEvidence], rounds: int = ROUNDS) -> NoiseMode
         if [f.keep for f in frames] == previous:
             break
     kernel, ell, rho, stat = best
-    sw = float(np.sqrt(np.mean([
-        profiled_sigma(f.basis, kernel, ell, f.R, f.design(f.keep), rho) ** 2
-        for f in frames])))
     if stat <= LR_THRESHOLD:
         sw0 = float(np.sqrt(np.mean([
-            profiled_sigma(f.basis, None, 0.0, f.R, f.design(f.keep), 0.0) ** 2
+            profiled_sigma(f.basis, None, 0.0, f.R, f.effects.design(f.keep), 0.0) ** 2
             for f in frames])))
         return NoiseModel("white", sw0, lr_statistic=max(stat, 0.0))
+    sw = float(np.sqrt(np.mean([
+        profiled_sigma(f.basis, kernel, ell, f.R, f.effects.design(f.keep), rho) ** 2
+        for f in frames])))
     return NoiseModel(kernel, sw, sw * float(np.sqrt(rho)), ell, "estimated", stat)
