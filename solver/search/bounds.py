@@ -5,11 +5,11 @@ On the reduced Gram system of a candidate grid (``rss(F) = Fᵀ H F − 2 gᵀ F
 
 - :func:`enumerate_unconstrained`: the unconstrained least-squares residual of *every*
   spacing-feasible support of 1, 2 or 3 candidates, by block Schur complements
-  (deflate by the first force, then by the second), vectorized over all pairs with
-  closed-form d×d algebra. Run on the Lagrangian Gram of :func:`bound_system`, each
-  value is a valid lower bound of that support's constrained residual; run on the
-  normal components alone it is the exact residual of purely normal forces, a
-  feasible point and hence an upper bound.
+  (deflate by the first force, then by the second) with closed-form d×d algebra,
+  compiled (:mod:`rodforce.solver.search.schur_jit`). Run on the Lagrangian Gram of
+  :func:`bound_system`, each value is a valid lower bound of that support's
+  constrained residual; run on the normal components alone it is the exact residual
+  of purely normal forces, a feasible point and hence an upper bound.
 - :func:`dual_bounds`: a tighter bound per support (best multiplier on a grid, then
   the sliding half-spaces), for the few supports the bulk bound cannot prune.
 
@@ -30,6 +30,7 @@ import numpy as np
 from rodforce.constraints.friction import SlidingDirection
 from rodforce.errors import InputError
 from rodforce.solver.fit.batch_qp import block_frames, local_frames, solve_faces
+from rodforce.solver.search import schur_jit
 from rodforce.solver.search.multipliers import best_multipliers, cholesky_batch, forward_batch
 
 PIVOT_TOL = 1e-8
@@ -41,92 +42,9 @@ LAMBDA_GRID = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2
 ones matter with a known anchor, where the tangential parts are observable: there the
 best multipliers were 1e-11–1e-6, and from 1e-6 up 15 % of a frame's open three-force
 supports had no positive definite Lagrangian at all (bound −inf)."""
-
-
-# -- closed-form small symmetric algebra on (d, d, ...) "structure of arrays" ----------
-def _sym_inverse(S: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of symmetric d×d blocks stored as S[a, c, ...] (d ≤ 3), and the mask of
-    blocks whose Cholesky pivots all exceed ``PIVOT_TOL × ref`` (``ref``: the scale of
-    the undeflated diagonal). Below it, rounding in S (≈ 1e-16 of ref) could flip the
-    value; those blocks get a zero inverse and the caller an unbounded bound."""
-    d = S.shape[0]
-    tol = PIVOT_TOL * ref
-    out = np.empty_like(S)
-    if d == 1:
-        ok = S[0, 0] > tol
-        out[0, 0] = np.where(ok, 1.0 / np.where(ok, S[0, 0], 1.0), 0.0)
-        return out, ok
-    a, b, c = S[0, 0], S[0, 1], S[1, 1]
-    safe_a = np.where(a > tol, a, 1.0)
-    if d == 2:
-        det = a * c - b * b
-        ok = (a > tol) & (det > tol * safe_a)
-        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        out[0, 0], out[1, 1] = c * inv, a * inv
-        out[0, 1] = out[1, 0] = -b * inv
-        return out, ok
-    a, b, c = S[0, 0], S[0, 1], S[0, 2]
-    e, f, i = S[1, 1], S[1, 2], S[2, 2]
-    A, B, C = e * i - f * f, c * f - b * i, b * f - c * e
-    det = a * A + b * B + c * C
-    m2 = a * e - b * b
-    ok = (a > tol) & (m2 > tol * safe_a) & (det > tol * np.where(m2 > 0, m2, 1.0))
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    out[0, 0], out[0, 1], out[0, 2] = A * inv, B * inv, C * inv
-    out[1, 1], out[1, 2] = (a * i - c * c) * inv, (b * c - a * f) * inv
-    out[2, 2] = m2 * inv
-    out[1, 0], out[2, 0], out[2, 1] = out[0, 1], out[0, 2], out[1, 2]
-    return out, ok
-
-
-def _quad(W: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """``hᵀ W h`` for symmetric W[a, c, ...] and h[a, ...]."""
-    d = h.shape[0]
-    q = np.zeros(np.broadcast_shapes(W.shape[2:], h.shape[1:]))
-    for a in range(d):
-        q += W[a, a] * h[a] * h[a]
-        for c in range(a + 1, d):
-            q += 2.0 * W[a, c] * h[a] * h[c]
-    return q
-
-
-def _first_and_second(
-    Hc: np.ndarray, gc: np.ndarray, ref: np.ndarray
-) -> tuple[np.ndarray, ...]:
-    """For blocks Hc[a, c, j, k] (m candidates) and gc[a, j]:
-
-    ``red1[j]`` = ``g_jᵀ H_jj⁻¹ g_j`` (residual drop of candidate j alone),
-    ``red2[k, j]`` = residual drop of adding k once j is in the fit,
-    ``X[a, c, k, j]`` = ``(H_kj H_jj⁻¹)[a, c]`` (kept to deflate by j).
-    ``ref`` (m,) is the largest undeflated diagonal entry of each candidate.
-    """
-    d, m = gc.shape
-    idx = np.arange(m)
-    Hd = Hc[:, :, idx, idx]  # (d, d, m) diagonal blocks
-    W, ok1 = _sym_inverse(Hd, ref)
-    # A block that is not positive definite has an unbounded relaxation: its bound is
-    # -inf (an infinite residual drop), never a finite guess.
-    red1 = np.where(ok1, _quad(W, gc), np.inf)
-    X = np.zeros((d, d, m, m))
-    for a in range(d):
-        for c in range(d):
-            for b in range(d):
-                X[a, c] += Hc[a, b] * W[b, c][None, :]
-    S = np.empty((d, d, m, m))
-    h = np.empty((d, m, m))
-    for a in range(d):
-        h[a] = gc[a][:, None]
-        for b in range(d):
-            h[a] -= X[a, b] * gc[b][None, :]
-        for c in range(a, d):
-            v = Hd[a, c][:, None] - X[a, 0] * Hc[c, 0]
-            for b in range(1, d):
-                v -= X[a, b] * Hc[c, b]
-            S[a, c] = v
-            S[c, a] = v
-    Si, ok2 = _sym_inverse(S, ref[:, None])
-    red2 = np.where(ok2, np.maximum(_quad(Si, h), 0.0), np.inf)
-    return red1, red2, X
+TRIPLE_CHUNK = 16
+"""First indices per compiled triple pass: the deadline is polled between passes (a
+pass over 16 first indices of a 141-candidate 3D grid is a few milliseconds)."""
 
 
 @dataclass
@@ -176,52 +94,38 @@ def enumerate_unconstrained(
         return out
     Hc = np.ascontiguousarray(H.reshape(M, d, M, d).transpose(1, 3, 0, 2))
     gc = np.ascontiguousarray(g.reshape(M, d).T)
-    ref = np.max(np.diagonal(H).reshape(M, d), axis=1)
-    if max(sizes) == 1:
-        idx = np.arange(M)
-        W, ok1 = _sym_inverse(Hc[:, :, idx, idx], ref)
-        red1 = np.where(ok1, _quad(W, gc), np.inf)
-        out[1] = Enumeration(idx[:, None], _nan_low(yy - red1))
-        return out
-    red1, red2, X = _first_and_second(Hc, gc, ref)
+    ref = np.ascontiguousarray(np.max(np.diagonal(H).reshape(M, d), axis=1))
+    s_mm = np.ascontiguousarray(s_mm, dtype=float)
+    tol = 1e-9
+    spacing = float(min_spacing_mm - tol)  # j, k both in a support: s_k − s_j ≥ spacing
+    dim = schur_jit.dim_tag(d)
+    red1, red2 = schur_jit.pair_drops(Hc, gc, ref, s_mm, spacing, PIVOT_TOL, dim)
     if 1 in sizes:
         out[1] = Enumeration(np.arange(M)[:, None], _nan_low(yy - red1))
-    tol = 1e-9
-    ok = (s_mm[None, :] - s_mm[:, None]) >= min_spacing_mm - tol  # [i, j]: j after i
     if 2 in sizes:
-        i, j = np.nonzero(ok)
+        ok = (s_mm[None, :] - s_mm[:, None]) >= spacing  # [i, j]: j after i
+        i, j = np.nonzero(np.triu(ok, 1))
         out[2] = Enumeration(np.stack([i, j], 1), _nan_low(yy - red1[i] - red2[j, i]))
     if 3 not in sizes:
         return out
+    # First second index of each first one (never the candidate itself at spacing 0).
+    Hb = np.ascontiguousarray(H.reshape(M, d, M, d).transpose(0, 2, 1, 3))
+    first = np.maximum(np.searchsorted(s_mm, s_mm + min_spacing_mm - tol, side="left"),
+                       np.arange(M) + 1).astype(np.int64)
     sup, val = [], []
     complete = True
-    first = np.searchsorted(s_mm, s_mm + min_spacing_mm - tol, side="left")
-    for i in range(M):
-        lo = int(first[i])
-        if M - lo < 2 or not np.any(ok[lo:, lo:]):
-            continue
+    for i0 in range(0, M, TRIPLE_CHUNK):
         if expired is not None and expired():
             complete = False
             break
-        Xi = X[:, :, lo:, i]  # (H_ji H_ii⁻¹), j ≥ lo
-        Hi = np.array(Hc[:, :, lo:, lo:])
-        gi = np.array(gc[:, lo:])
-        for a in range(d):
-            for b in range(d):
-                gi[a] -= Xi[a, b] * gc[b, i]
-                for c in range(d):
-                    Hi[a, c] -= Xi[a, b][:, None] * Hc[b, c, i, lo:][None, :]
-        r1, r2, _ = _first_and_second(Hi, gi, ref[lo:])
-        jj, kk = np.nonzero(ok[lo:, lo:])
-        base = yy - red1[i] - r1
-        sup.append(np.stack([np.full(len(jj), i), jj + lo, kk + lo], 1))
-        val.append(base[jj] - r2[kk, jj])
+        s3, v3 = schur_jit.triple_values(Hb, gc, ref, red1, float(yy), first, s_mm, spacing,
+                                         PIVOT_TOL, i0, min(i0 + TRIPLE_CHUNK, M), dim)
+        sup.append(s3)
+        val.append(v3)
     bound = np.inf if complete else -np.inf
-    if not sup:
-        out[3] = Enumeration(np.zeros((0, 3), dtype=np.int64), np.zeros(0), complete, bound)
-    else:
-        out[3] = Enumeration(np.concatenate(sup), _nan_low(np.concatenate(val)), complete,
-                             bound)
+    out[3] = Enumeration(np.concatenate(sup) if sup else np.zeros((0, 3), dtype=np.int64),
+                         _nan_low(np.concatenate(val)) if val else np.zeros(0), complete,
+                         bound)
     return out
 
 
