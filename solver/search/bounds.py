@@ -112,20 +112,19 @@ def enumerate_unconstrained(
     Hb = np.ascontiguousarray(H.reshape(M, d, M, d).transpose(0, 2, 1, 3))
     first = np.maximum(np.searchsorted(s_mm, s_mm + min_spacing_mm - tol, side="left"),
                        np.arange(M) + 1).astype(np.int64)
-    sup, val = [], []
-    complete = True
+    N = schur_jit.count_triples(first, s_mm, spacing, 0, M)
+    # int32 indices: a 192-candidate grid has 862 752 triples, and the search only ever
+    # gathers a few hundred of them.
+    sup = np.empty((N, 3), dtype=np.int32)
+    val = np.empty(N)
+    n, complete = 0, True
     for i0 in range(0, M, TRIPLE_CHUNK):
         if expired is not None and expired():
             complete = False
             break
-        s3, v3 = schur_jit.triple_values(Hb, gc, ref, red1, float(yy), first, s_mm, spacing,
-                                         PIVOT_TOL, i0, min(i0 + TRIPLE_CHUNK, M), dim)
-        sup.append(s3)
-        val.append(v3)
-    bound = np.inf if complete else -np.inf
-    out[3] = Enumeration(np.concatenate(sup) if sup else np.zeros((0, 3), dtype=np.int64),
-                         _nan_low(np.concatenate(val)) if val else np.zeros(0), complete,
-                         bound)
+        n = schur_jit.triple_values(Hb, gc, ref, red1, float(yy), first, s_mm, spacing,
+                                    PIVOT_TOL, i0, min(i0 + TRIPLE_CHUNK, M), dim, sup, val, n)
+    out[3] = Enumeration(sup[:n], val[:n], complete, np.inf if complete else -np.inf)
     return out
 
 

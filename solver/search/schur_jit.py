@@ -169,7 +169,7 @@ def pair_drops(Hc, gc, ref, s_mm, min_spacing, pivot_tol, dim):  # pragma: no co
 @njit(cache=True)
 def count_triples(first, s_mm, min_spacing, i0, i1):  # pragma: no cover - compiled
     """Number of triples (i, j, k), i in [i0, i1), j ≥ first[i], k after j by
-    ``min_spacing``: the length of :func:`triple_values`' output."""
+    ``min_spacing``: the rows :func:`triple_values` writes."""
     M = len(s_mm)
     n = 0
     for i in range(i0, i1):
@@ -182,19 +182,17 @@ def count_triples(first, s_mm, min_spacing, i0, i1):  # pragma: no cover - compi
 
 @njit(cache=True)
 def triple_values(Hb, gc, ref, red1, yy, first, s_mm, min_spacing, pivot_tol,
-                  i0, i1, dim):  # pragma: no cover - compiled
-    """Residuals of every triple with first index in [i0, i1): ``supports`` (N, 3) in
-    the order (i, then j, then k ascending) and ``rss`` (N,), unclipped (NaN possible
-    where the drops are inf − inf; the caller maps it to −inf).
+                  i0, i1, dim, sup, val, n):  # pragma: no cover - compiled
+    """Residuals of every triple with first index in [i0, i1), written from row ``n`` of
+    ``sup`` (N, 3) and ``val`` (N,) in the order (i, then j, then k ascending); returns
+    the next free row. A residual that is NaN (inf − inf from unbounded drops) is
+    written as −inf: no bound.
 
     ``Hb[j, k]`` (M, M, d, d) is block (j, k) (``Hb[j, k] = Hb[k, j]ᵀ``): the inner
     loop over k reads ``Hb[j, k]`` contiguously.
     """
     d = dim.ndim
     M = gc.shape[1]
-    N = count_triples(first, s_mm, min_spacing, i0, i1)
-    sup = np.empty((N, 3), dtype=np.int64)
-    val = np.empty(N)
     Wi = np.empty((d, d))
     Xi = np.empty((M, d, d))  # H_ji H_ii⁻¹ for j ≥ lo
     gi = np.empty((M, d))  # deflated g
@@ -207,7 +205,6 @@ def triple_values(Hb, gc, ref, red1, yy, first, s_mm, min_spacing, pivot_tol,
     h = np.empty(d)
     Hkj = np.empty((d, d))
     P = np.empty((d, d))
-    n = 0
     for i in range(i0, i1):
         lo = first[i]
         if M - lo < 2:
@@ -250,6 +247,7 @@ def triple_values(Hb, gc, ref, red1, yy, first, s_mm, min_spacing, pivot_tol,
                 r2 = _second(Hkj, Hjj[k], Wj[j], gi[k], gi[j], pivot_tol * ref[k],
                              X, S, Si, h, dim)
                 sup[n, 0], sup[n, 1], sup[n, 2] = i, j, k
-                val[n] = base - r2
+                v = base - r2
+                val[n] = v if v == v else -np.inf
                 n += 1
-    return sup, val
+    return n
