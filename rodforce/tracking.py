@@ -6,6 +6,11 @@ which also serves ``POST /v1/estimate/sequence`` (what :func:`track` gives) and
 ``/v1/stream`` (what :meth:`Tracker.push` gives). The settings are
 :func:`rodforce.estimate`'s keyword arguments plus ``tracking={"window_frames": 8,
 "causal": False, "max_drift_mm_per_frame": 2.0}`` as in the request.
+
+With known positions, a sequence's point order is checked once rather than on every
+frame: the other order is fitted on the first frame and again only for a frame that
+fits worse than the recent ones (one that comes the wrong way round does), see
+:class:`~rodforce.solver.methods.input_checks.OrderMemory`.
 """
 
 from __future__ import annotations

@@ -16,7 +16,9 @@ words while a library caller is not told to set fields it does not have.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
@@ -42,6 +44,18 @@ AT_NOISE_SHARE = 0.8
 model-free noise (``fit.point_noise_mm``; a least-squares residual keeps all but the
 fitted parameters' share of the noise, and the model-free estimate errs by a few %): a
 given order within :data:`ORDER_RMS_RATIO` of it is not checked against the other one."""
+ORDER_MEMORY_FRAMES = 8
+"""Once a stream or sequence has settled its point order (:class:`OrderMemory`), a frame
+read in that order is checked against the other order only when its RMS residual is
+more than :data:`ORDER_RMS_RATIO` × the median of the last this many frames read so.
+Measured on 48 simulated 30-frame streams with known positions (six scenarios of
+:mod:`rodforce.solver.evaluation.sequences`, two each, under white noise of 0.1 and
+0.25 mm and a correlated error of 0.1 and 0.2 mm), a frame's RMS was within 1.5× of
+that median on all but 2 frames (1.64× at most), so the other order was fitted on 26 of
+the 1440 frames (the first frames of the 24 streams not at the noise level, and those
+2), against 720 frames with the check of a single frame; and of the 1388 later frames
+that the single-frame check would have warned about had they come the wrong way round,
+none would have passed the bound so."""
 
 
 PIXELS_TO_MM = "multiply them by the pixel spacing (mm)"
@@ -59,8 +73,113 @@ def _reversed(problem: Problem) -> Problem:
     return replace(problem, points_mm=np.ascontiguousarray(problem.points_mm[::-1]))
 
 
+def _read(problem: Problem, order: str) -> Problem:
+    """``problem``'s points read in ``order``, tip first (``order="tip_to_base"``)."""
+    return replace(_reversed(problem) if order == "base_to_tip" else problem,
+                   order="tip_to_base")
+
+
+def _other_order(order: str) -> str:
+    return "base_to_tip" if order == "tip_to_base" else "tip_to_base"
+
+
+def _words(order: str) -> str:
+    return order.replace("_", " ")
+
+
 def _no_check(result: Result) -> list[str]:
     return []
+
+
+@dataclass
+class OrderMemory:
+    """The point order as the earlier frames of one stream or sequence settled it, so
+    that later frames skip the other order's fit (:func:`orient` inside
+    :func:`remembering`; known positions only: without them no orientation is fitted).
+
+    The order of a stream does not change from frame to frame, but a frame could still
+    come the other way round (a source that restarts, a mixed-up export), and a frame
+    read the wrong way fits worse than the frames before it did; so the rule is:
+
+    1. *Unsettled* (the first frame; or after a frame whose check found the other order
+       better): a frame is checked as a single frame is.
+    2. A frame whose fit in the given (``auto``: the settled) order is at the noise
+       level (within :data:`ORDER_RMS_RATIO` × the floor of :data:`AT_NOISE_SHARE`)
+       needs no check, as for a single frame, and settles (or keeps) that order.
+    3. A frame whose full check ran and agreed with the given order, or (``auto``)
+       decided an order, settles it.
+    4. *Settled*: a frame whose RMS is at most :data:`ORDER_RMS_RATIO` × the median RMS
+       of the last :data:`ORDER_MEMORY_FRAMES` frames read in the settled order is read
+       so without fitting the other order. A fit above that bound runs the full check
+       again (rule 3 or 5): a frame that comes the other way round and that the
+       single-frame check would catch (it fits ORDER_RMS_RATIO times worse than the
+       right way) exceeds the bound unless it would have fitted better than that
+       median read the right way, so it is caught on that frame at the cost of one fit.
+    5. A full check that finds an explicit order wrong warns as for a single frame and
+       unsettles the memory: every frame of a stream sent the wrong way round is
+       checked and warned about, as each would be alone.
+
+    So a stream pays for the other order's fit on its first frame not at the noise
+    level, on frames that fit worse than the recent ones did, and on frames sent the
+    wrong way; at the noise level it never does.
+
+    Attributes
+    ----------
+    order : str or None
+        The ``centerline.order`` setting the memory was settled under; None: unsettled.
+    reversed : bool
+        ``auto``: the settled order is the input read base first (last point the tip).
+    recent_rms_mm : list of float
+        RMS residuals (mm) of the last (at most :data:`ORDER_MEMORY_FRAMES`) frames read
+        in the settled order.
+    why : str or None
+        ``auto`` reversed: what the deciding frame's fits said (for later frames' note).
+    full_checks : int
+        Frames whose other order was fitted (an account for tests and benchmarks).
+    """
+
+    order: str | None = None
+    reversed: bool = False
+    recent_rms_mm: list[float] = field(default_factory=list)
+    why: str | None = None
+    full_checks: int = 0
+
+    def trusts(self, order: str, rms_mm: float) -> bool:
+        """Whether a frame read in the settled order with RMS ``rms_mm`` (mm), under the
+        setting ``order``, is read so without a check (rule 4)."""
+        return (self.order == order and bool(self.recent_rms_mm)
+                and rms_mm <= ORDER_RMS_RATIO * float(np.median(self.recent_rms_mm)))
+
+    def settle(self, order: str, reversed_: bool, rms_mm: float, why: str | None = None
+               ) -> None:
+        """A frame read in this order with RMS ``rms_mm`` (mm), checked or not (rules
+        2–4); ``why``: what decided it, for ``auto`` reversed."""
+        if not (self.order == order and self.reversed == reversed_):
+            self.order, self.reversed, self.recent_rms_mm, self.why = (
+                order, reversed_, [], None)
+        self.recent_rms_mm = (self.recent_rms_mm + [float(rms_mm)])[-ORDER_MEMORY_FRAMES:]
+        self.why = why or self.why
+
+    def forget(self) -> None:
+        """The given order was found wrong (rule 5)."""
+        self.order, self.reversed, self.recent_rms_mm, self.why = None, False, [], None
+
+
+_MEMORY: ContextVar[OrderMemory | None] = ContextVar("rodforce_order_memory", default=None)
+
+
+@contextmanager
+def remembering(memory: OrderMemory | None) -> Iterator[None]:
+    """Let :func:`orient` (and so every single-frame estimate) in this block read and
+    update ``memory``: the frames of one stream or sequence, solved in frame order.
+
+    A context variable rather than an argument, so that a pluggable single-frame
+    estimate ``Problem -> Result`` (the service's, or a test's wrapper) carries it."""
+    token = _MEMORY.set(memory)
+    try:
+        yield
+    finally:
+        _MEMORY.reset(token)
 
 
 @dataclass
@@ -105,57 +224,23 @@ def orient(problem: Problem) -> Oriented:
     the solve (:attr:`Oriented.check`), so that it costs one extra fit, not two; ``auto``
     fits both, the other orientation without intervals (only its residual is compared),
     and hands the given orientation's fit on when it is kept (:attr:`Oriented.known`).
+    Neither fits the other orientation when the given one fits at the noise level
+    (:data:`AT_NOISE_SHARE`), nor, inside :func:`remembering`, when the earlier frames
+    of the stream or sequence have settled the order and this frame fits as well as
+    they did (:class:`OrderMemory` states the rule).
     """
     asked = problem.order
     taken = "base_to_tip" if asked == "base_to_tip" else "tip_to_base"
-    given = replace(_reversed(problem) if taken == "base_to_tip" else problem,
-                    order="tip_to_base")
+    uses_positions = problem.method in ("known", "auto") and bool(
+        problem.contacts.known_positions_mm)
+    if uses_positions and "known" in METHODS:
+        return _orient_by_fit(problem, asked, taken, _MEMORY.get())
+    given = _read(problem, taken)
     model = build_model(given)
-    other_name = "base_to_tip" if taken == "tip_to_base" else "tip_to_base"
+    other_name = _other_order(taken)
     flip = False
     note = None
-    fits: dict[str, Result] = {}
-    uses_positions = given.method in ("known", "auto") and bool(given.contacts.known_positions_mm)
-    if uses_positions and "known" in METHODS:
-        other = _reversed(given)
-        fitted_other: list[float] = []
-        # No fit is much below the noise: a given order that fits within ORDER_RMS_RATIO
-        # of this floor cannot be ORDER_RMS_RATIO times worse than the other one, so the
-        # other is fitted only when the given one fits worse than that.
-        floor = AT_NOISE_SHARE * np.sqrt(model.dim) * point_noise_mm(model)
-
-        def rms_other() -> float:
-            if not fitted_other:
-                # Only its residual is compared: no intervals (the chosen fit has them),
-                # and ORDER_CHECK_ITERATIONS re-linearizations (measured: the RMS ratio
-                # of the two orientations after 2 is within 3 % of the converged one on
-                # 18 frames, where the wrong orientation fitted 2.8–13.5× worse).
-                rough = replace(other, relinearize_iterations=min(
-                    ORDER_CHECK_ITERATIONS, other.relinearize_iterations))
-                fitted_other.append(estimate_known(rough, build_model(other),
-                                                   intervals=False).rms_residual_mm)
-            return fitted_other[0]
-
-        def worse(rms_this: float) -> str | None:
-            if rms_this <= ORDER_RMS_RATIO * floor:
-                return None
-            if rms_this > ORDER_RMS_RATIO * rms_other():
-                return (f"the known positions fit {rms_this / rms_other():.1f} times better "
-                        f"with the points read {other_name.replace('_', ' ')}")
-            return None
-
-        if asked != "auto":
-            def check(result: Result) -> list[str]:
-                why = worse(result.rms_residual_mm)
-                return [] if why is None else [
-                    f"centerline.order: the points are read {taken.replace('_', ' ')} as "
-                    f"requested, but {why}: check which end is the tip"]
-
-            return Oriented(given, model, taken, "request", check=check)
-        fits[taken] = METHODS["known"](given, model)
-        note = worse(fits[taken].rms_residual_mm)
-        flip = note is not None
-    elif given.rest_points_mm is None:  # a pre-shaped tip is curved at rest
+    if given.rest_points_mm is None:  # a pre-shaped tip is curved at rest
         chi_first, chi_last = end_curvature_chi2(model.cl.raw_mm, model.cl.s_mm,
                                                  point_noise_mm(model))
         if chi_first - chi_last >= DECISIVE_CHI2:
@@ -168,17 +253,112 @@ def orient(problem: Problem) -> Oriented:
         return Oriented(given, model, taken, "data", [UNDECIDED_ORDER])
     if asked == "auto":
         if not flip:
-            return Oriented(given, model, taken, "data", known=fits.get(taken))
+            return Oriented(given, model, taken, "data")
         flipped = _reversed(given)
         return Oriented(flipped, build_model(flipped), other_name, "data", [
-            f"centerline.order: the points were read {other_name.replace('_', ' ')} (last "
-            f"point the tip): {note}; set centerline.order to say which end is the tip"
-        ])
+            f"centerline.order: the points were read {_words(other_name)} (last point the "
+            f"tip): {note}; set centerline.order to say which end is the tip"])
     if note:
         return Oriented(given, model, taken, "request", [
-            f"centerline.order: the points are read {taken.replace('_', ' ')} as requested, "
-            f"but {note}: check which end is the tip"])
+            f"centerline.order: the points are read {_words(taken)} as requested, but "
+            f"{note}: check which end is the tip"])
     return Oriented(given, model, taken, "request")
+
+
+def _rough_rms(problem: Problem) -> float:
+    """The RMS residual (mm) of a ``known`` fit of tip-first ``problem``, made only to be
+    compared: no intervals (the chosen fit has them), and ORDER_CHECK_ITERATIONS
+    re-linearizations (measured: the RMS ratio of the two orientations after 2 is within
+    3 % of the converged one on 18 frames, where the wrong orientation fitted 2.8–13.5×
+    worse)."""
+    rough = replace(problem, relinearize_iterations=min(ORDER_CHECK_ITERATIONS,
+                                                        problem.relinearize_iterations))
+    return estimate_known(rough, build_model(problem), intervals=False).rms_residual_mm
+
+
+def _orient_by_fit(problem: Problem, asked: str, taken: str, memory: OrderMemory | None
+                   ) -> Oriented:
+    """:func:`orient` with known positions: the orientations' ``known`` fits compared."""
+    other_name = _other_order(taken)
+    # auto in a stream settled on the input read base first: that order is tried first.
+    settled_reversed = (asked == "auto" and memory is not None and memory.order == "auto"
+                        and memory.reversed)
+    start = other_name if settled_reversed else taken
+    given = _read(problem, start)
+    model = build_model(given)
+    # No fit is much below the noise: a given order that fits within ORDER_RMS_RATIO of
+    # this floor cannot be ORDER_RMS_RATIO times worse than the other one, so the other
+    # is fitted only when the given one fits worse than that.
+    floor = AT_NOISE_SHARE * np.sqrt(model.dim) * point_noise_mm(model)
+
+    def unchecked(rms_mm: float) -> bool:
+        """Rules 2 and 4 of :class:`OrderMemory`: no other fit is needed."""
+        return rms_mm <= ORDER_RMS_RATIO * floor or (
+            memory is not None and memory.trusts(asked, rms_mm))
+
+    if asked != "auto":
+        fitted_other: list[float] = []
+
+        def check(result: Result) -> list[str]:
+            rms = result.rms_residual_mm
+            if unchecked(rms):
+                if memory is not None:
+                    memory.settle(asked, False, rms)
+                return []
+            if memory is not None:
+                memory.full_checks += 1
+            if not fitted_other:
+                fitted_other.append(_rough_rms(_reversed(given)))
+            if rms > ORDER_RMS_RATIO * fitted_other[0]:
+                if memory is not None:
+                    memory.forget()
+                return [f"centerline.order: the points are read {_words(taken)} as "
+                        f"requested, but the known positions fit "
+                        f"{rms / fitted_other[0]:.1f} times better with the points read "
+                        f"{_words(other_name)}: check which end is the tip"]
+            if memory is not None:
+                memory.settle(asked, False, rms)
+            return []
+
+        return Oriented(given, model, taken, "request", check=check)
+
+    fit = METHODS["known"](given, model)
+    rms = fit.rms_residual_mm
+    if unchecked(rms):
+        if memory is not None:
+            memory.settle(asked, settled_reversed, rms)
+        if not settled_reversed:
+            return Oriented(given, model, taken, "data", known=fit)
+        return Oriented(given, model, other_name, "data", [
+            f"centerline.order: the points were read {_words(other_name)} (last point the "
+            f"tip): {memory.why or 'so it was read'} on an earlier frame of this sequence; "
+            "set centerline.order to say which end is the tip"], known=fit)
+    if memory is not None:
+        memory.full_checks += 1
+    # The single frame's rule, whichever order was tried first: the input order unless
+    # it fits ORDER_RMS_RATIO times worse than the points read the other way.
+    if settled_reversed:
+        rms_in, rms_rev = _rough_rms(_reversed(given)), rms
+    else:
+        rms_in, rms_rev = rms, _rough_rms(_reversed(given))
+    flip = rms_in > ORDER_RMS_RATIO * floor and rms_in > ORDER_RMS_RATIO * rms_rev
+    why = (f"the known positions fit {rms_in / rms_rev:.1f} times better with the points "
+           f"read {_words(other_name)}")
+    if memory is not None:
+        memory.settle(asked, flip, rms_rev if flip else rms_in, why if flip else None)
+    if not flip:
+        if settled_reversed:  # the stream turned round: the input order, fitted afresh
+            given = _reversed(given)
+            return Oriented(given, build_model(given), taken, "data")
+        return Oriented(given, model, taken, "data", known=fit)
+    if settled_reversed:
+        return Oriented(given, model, other_name, "data", [
+            f"centerline.order: the points were read {_words(other_name)} (last point the "
+            f"tip): {why}; set centerline.order to say which end is the tip"], known=fit)
+    flipped = _reversed(given)
+    return Oriented(flipped, build_model(flipped), other_name, "data", [
+        f"centerline.order: the points were read {_words(other_name)} (last point the "
+        f"tip): {why}; set centerline.order to say which end is the tip"])
 
 
 # -- plausibility --------------------------------------------------------------------

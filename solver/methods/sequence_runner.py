@@ -22,6 +22,11 @@ this class. It owns:
   back to the single-frame estimate (its fallback chain, with what is left of
   :data:`DEADLINE_SLACK` × the limit); bad input is the frame's error, and nothing a
   frame raises stops the others;
+- **the point order**: checked once per sequence, not once per frame
+  (:class:`~rodforce.solver.methods.input_checks.OrderMemory`): frames solved one by
+  one carry what the earlier ones settled, so that with known positions the other
+  order is fitted only on the first frame and on frames that fit worse than the
+  earlier ones did;
 - **the tracks**: ids linked in frame order (:class:`~rodforce.solver.methods.tracks.TrackLinker`),
   or, for a chunk, what the linker needs of each frame (:class:`LinkInput`) so that the
   chunks are linked once.
@@ -29,7 +34,9 @@ this class. It owns:
 Every answer is a function of the frames and the settings: preparing a frame depends on
 that frame and the grid alone, and every cache is keyed by all it depends on, so that
 the order in which targets are solved, and cutting a recording into chunks, change no
-answer.
+answer. (The point-order memory is no exception: it is read only with known positions,
+whose frames are never pooled but solved one by one in frame order, and it changes
+which fits are made, not the order a frame is read in; see its rule.)
 
 Memory: a prepared frame holds its pair costs (M² numbers) and, when three forces may be
 pooled, its grid system ((M·d)²)
@@ -50,6 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rodforce.errors import SOLVE_FAILURES, InputError
+from rodforce.solver.methods.input_checks import OrderMemory, remembering
 from rodforce.solver.methods.noise_recording import LiveNoise, asks_estimate
 from rodforce.solver.methods.sequence import (
     MAX_POOLED_FORCES,
@@ -240,6 +248,7 @@ class SequenceRunner:
         self._next_index = 0
         self._refused: InputError | None = None  # settings no window can hold
         self._live_noise: LiveNoise | None = None  # push: frames asking for an estimate
+        self.order = OrderMemory()  # push: the point order as the frames so far settled it
 
     @property
     def tracks(self) -> list[Track]:
@@ -254,9 +263,19 @@ class SequenceRunner:
         ``index`` is its position in the sequence (default: one after the previous);
         frames skipped by a source that fell behind leave gaps, which the drift bound
         scales with. ``problem`` may be the exception of a frame that could not be
-        read: it is that frame's outcome."""
+        read: it is that frame's outcome.
+
+        The frames are checked for their point order once, not each: the point-order
+        check of known positions fits the other order only until the frames have settled
+        it, and again for a frame that fits worse than they did
+        (:class:`~rodforce.solver.methods.input_checks.OrderMemory` states the rule)."""
         index = self._next_index if index is None else int(index)
         self._next_index = index + 1
+        with remembering(self.order):
+            return self._push(index, problem)
+
+    def _push(self, index: int, problem: Problem | Exception) -> FrameOutcome:
+        """:meth:`push` with the point-order memory in place."""
         if asks_estimate(problem):
             self._live_noise = self._live_noise or LiveNoise()
             problem = self._live_noise.stated(problem)
