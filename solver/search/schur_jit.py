@@ -23,6 +23,12 @@ Every kernel takes ``dim``, an empty array with ``d`` axes: numba compiles one v
 per array rank, so ``d`` is a compile-time constant and the d×d loops are unrolled
 (6× faster than ``d`` read from a shape at run time).
 
+The small helpers are inlined at numba's level (``inline="always"``): as calls, every
+array argument is reference-counted per call and the enumeration ran 2.5× slower. The
+price is compile time, about 30 s for all three ranks on this 2-core machine, paid
+once: the kernels are cached (``cache=True``, next to this file or in
+``NUMBA_CACHE_DIR``), and :func:`warm_up` loads them in ~1.5 s.
+
 Why compiled: the triple pass is O(M³ d³) small dense algebra (~450 000 triples on a
 1 mm grid over 140 mm). As numpy passes over (d, d, m, m) temporaries per first
 index it was 70 % of a three-force frame; as loops it touches each number once.
@@ -92,7 +98,7 @@ def _quad(W: np.ndarray, h: np.ndarray, dim: np.ndarray) -> float:
     return q
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _singles(Hc, gc, ref, pivot_tol, dim):  # pragma: no cover - compiled
     """``red1`` (M,) and the inverse diagonal blocks ``Winv`` (M, d, d) (zero where not
     positive definite)."""
@@ -251,3 +257,22 @@ def triple_values(Hb, gc, ref, red1, yy, first, s_mm, min_spacing, pivot_tol,
                 val[n] = v if v == v else -np.inf
                 n += 1
     return n
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel for d = 1, 2, 3 on a tiny
+    system, so that no request pays for it (a service calls this while warming up)."""
+    M = 6
+    s = np.arange(M, dtype=float)
+    first = np.arange(1, M + 1, dtype=np.int64)
+    for d in (1, 2, 3):
+        dim = dim_tag(d)
+        H = np.eye(M * d)
+        Hc = np.ascontiguousarray(H.reshape(M, d, M, d).transpose(1, 3, 0, 2))
+        Hb = np.ascontiguousarray(H.reshape(M, d, M, d).transpose(0, 2, 1, 3))
+        gc = np.ones((d, M))
+        ref = np.ones(M)
+        red1, _ = pair_drops(Hc, gc, ref, s, 1.0, 1e-8, dim)
+        n = count_triples(first, s, 1.0, 0, M)
+        triple_values(Hb, gc, ref, red1, 1.0, first, s, 1.0, 1e-8, 0, M, dim,
+                      np.empty((n, 3), dtype=np.int32), np.empty(n), 0)
