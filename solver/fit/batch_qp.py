@@ -179,12 +179,21 @@ def constrained_batch(
     tangents: np.ndarray,
     friction: FrictionCone,
     sliding: SlidingDirection,
+    cutoff: float = np.inf,
+    slack: float = 0.0,
 ) -> BatchSolution:
     """Constrained minima of a batch of supports.
 
     Parameters
     ----------
     Hs : (B, K*d, K*d) sub-Grams; gs : (B, K*d); tangents : (B, K, d) unit tangents.
+    cutoff, slack : float
+        Objective value (½xᵀHx − gᵀx) that no support needs to beat, and a tolerance: a
+        3D support whose relaxed optimum (a lower bound of its value) is at least
+        ``slack`` above it, or above a value already achieved in the batch, is not
+        iterated (its ``value`` is +inf, ``lower`` the relaxed optimum: it could not
+        be the best). The iterated supports are taken in increasing order of their
+        relaxed optimum, so each achieved value prunes the ones after it.
     """
     B, K, d = tangents.shape
     Q = block_frames(tangents)
@@ -200,14 +209,20 @@ def constrained_batch(
     exact = np.isfinite(value)
     if relax:
         F = x.reshape(B, K, d)
-        for b in range(B):
-            if friction.feasible(F[b], tangents[b], tol_mN=1e-7 * (1 + np.abs(F[b]).max())):
+        met = np.array([friction.feasible(F[b], tangents[b],
+                                          tol_mN=1e-7 * (1 + np.abs(F[b]).max()))
+                        for b in range(B)], dtype=bool)
+        cut = min(cutoff, float(np.min(value[met], initial=np.inf)))
+        for b in np.flatnonzero(~met)[np.argsort(value[~met], kind="stable")]:
+            face[b] = np.eye(K * d)
+            if np.isfinite(value[b]) and value[b] >= cut + slack:  # never the best
+                value[b] = np.inf
                 continue
             exact[b] = False
-            face[b] = np.eye(K * d)
             qp = constrained_forces(Hs[b], gs[b], tangents[b], friction, sliding, F[b])
             if qp is None:
                 value[b] = np.inf
                 continue
             value[b], x[b] = qp.objective, qp.x
+            cut = min(cut, value[b])
     return BatchSolution(value, lower, x, exact, face)

@@ -123,8 +123,13 @@ class _Batch:
         return (self.gs.H[cols[:, :, None], cols[:, None, :]], self.gs.g[cols],
                 self.gs.tangents[supports])
 
-    def solve(self, supports: np.ndarray, cs: ConstraintSet) -> BatchSolution:
-        return constrained_batch(*self.gather(supports), cs.friction, cs.sliding)
+    def solve(self, supports: np.ndarray, cs: ConstraintSet, below: float = np.inf,
+              margin: float = 0.0) -> BatchSolution:
+        """Constrained solves; supports that cannot get ``margin`` below ``below`` (mm²)
+        may be left unsolved (value +inf, see ``constrained_batch``'s ``cutoff``)."""
+        yy = self.gs.yy
+        return constrained_batch(*self.gather(supports), cs.friction, cs.sliding,
+                                 cutoff=0.5 * (below - yy), slack=0.5 * margin)
 
 
 def enumerate_bounds(
@@ -188,7 +193,7 @@ def search_size(
     best = _Incumbent()
     lb = en.rss.copy()
     seed = _seeds(gs, en, lb, bounds)
-    best.update(seed, solver.solve(en.supports[seed], cs), gs.yy)
+    best.update(seed, solver.solve(en.supports[seed], cs, np.inf, margin), gs.yy)
 
     def threshold() -> float:
         return min(best.rss, cutoff) + margin
@@ -232,7 +237,9 @@ def search_size(
             break
         idx = pool[pos : pos + batch]
         idx = idx[lb[idx] < threshold()]
-        best.update(idx, solver.solve(en.supports[idx], cs), gs.yy)
+        # Pruned on the incumbent only, not on ``cutoff``: an excluded size still
+        # reports its best support.
+        best.update(idx, solver.solve(en.supports[idx], cs, best.rss, margin), gs.yy)
         examined += len(idx)
         pos += batch
         batch = min(2 * batch, 256)
