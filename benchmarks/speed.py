@@ -3,7 +3,8 @@
 Usage::
 
     python benchmarks/speed.py [--quick] [--frames N] [--budget-s 40] [--dims 2,3]
-                               [--anchors free,known] [--save benchmarks/results/speed.md]
+                               [--anchors free,known] [--baseline REV]
+                               [--save benchmarks/results/speed.md]
 
 In-process, one thread (OPENBLAS/MKL/OMP_NUM_THREADS=1), through
 :func:`rodforce.solver.methods.estimate.estimate` end to end (checks, preprocessing,
@@ -26,6 +27,11 @@ single``: the per-frame time of a live stream (``rodforce.Tracker(...).push``, c
 windows of 8 frames, ``global``, ≤ 2 forces) on a simulated sequence
 (:mod:`rodforce.solver.evaluation.sequences`) against ``rodforce.estimate`` on the same
 frames one by one (interleaved frame by frame; the first frame of each is a warm-up).
+
+``--baseline REV`` first times git revision REV's code on the same frames with the same
+settings (a temporary worktree, :mod:`benchmarks.baseline`) and adds a table of CPU
+medians now ÷ baseline; the global method's own split of each frame (grid, search,
+polish, count rule, final fit with its intervals) is tabled too.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -44,9 +51,11 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# Appended, not inserted: under --baseline the child's rodforce comes from PYTHONPATH.
+sys.path.append(str(Path(__file__).resolve().parents[1]))
 
 import rodforce  # noqa: E402
+from benchmarks.baseline import checkout, revision, run_child  # noqa: E402
 from benchmarks.run_all import environment_lines  # noqa: E402
 from rodforce.solver.evaluation.runs import problem_from_case  # noqa: E402
 from rodforce.solver.evaluation.sequences import make_sequences  # noqa: E402
@@ -110,6 +119,9 @@ class Cell:
     stopped: int = 0
     """Frames that reached ``--time-limit-ms`` (their answer says ``fallback``, or the
     search stopped early)."""
+    stages: list[dict[str, float]] = field(default_factory=list)
+    """The method's own split of each frame (``certificate.stage_ms``: grid, search,
+    polish, count, fit), where it reports one."""
 
     @property
     def capped(self) -> bool:
@@ -155,6 +167,9 @@ def run_cell(cases, views, col: Column, anchor: str, n: int, budget_s: float,
             problem(c, p, col.method, col.k_max, anchor, time_limit_ms)))
         cell.wall.append(wall)
         cell.cpu.append(cpu)
+        stage = (res.certificate or {}).get("stage_ms")
+        if stage:
+            cell.stages.append({k: float(v) for k, v in stage.items()})
         cell.stopped += bool(time_limit_ms is not None and (
             res.fallback or wall > time_limit_ms))
         if time.perf_counter() - start > budget_s:
@@ -306,7 +321,58 @@ def report(cells: dict, streams: dict, args, columns: tuple[Column, ...]) -> lis
                 f"{np.percentile(s, 95):.1f} | {np.median(st):.1f} / {np.percentile(st, 95):.1f}"
                 f" | {_ratio_text(r, STREAM_RATIO_TARGET)} | {np.median(t['single_cpu']):.1f}"
                 f" / {np.median(t['stream_cpu']):.1f} |")
+    lines += _stage_lines(cells, args, columns)
     return lines
+
+
+def _stage_lines(cells: dict, args, columns: tuple[Column, ...]) -> list[str]:
+    """Where a frame's time goes: median ms per stage of the methods that report them."""
+    rows = []
+    for dim in args.dims:
+        for anchor in args.anchors:
+            for c in columns:
+                cell = cells.get((dim, anchor, c.key))
+                if cell is None or not cell.stages:
+                    continue
+                names = list(cell.stages[0])
+                med = {k: float(np.median([st.get(k, 0.0) for st in cell.stages]))
+                       for k in names}
+                rows.append(f"| {dim}D | {anchor} | {c.title} | " + ", ".join(
+                    f"{k} {v:.1f}" for k, v in med.items()) + f" | {sum(med.values()):.1f} |")
+    if not rows:
+        return []
+    return ["", "## Where the time goes: median wall ms per stage (`certificate.stage_ms`)",
+            "", "| frames | anchor | method | stages | sum |", "|---|---|---|---|---|", *rows]
+
+
+def baseline_lines(cells: dict, base: dict, rev: str, args,
+                   columns: tuple[Column, ...]) -> list[str]:
+    """Now against the baseline revision on the same frames: median CPU ms and ratio."""
+    lines = ["", f"## Against the baseline {rev} (same frames, same run): CPU medians "
+             "now / baseline (ms), now ÷ baseline", "",
+             "| frames | anchor | " + " | ".join(c.title for c in columns) + " |",
+             "|---|---|" + "---|" * len(columns)]
+    for dim in args.dims:
+        for anchor in args.anchors:
+            row = []
+            for c in columns:
+                now, was = cells.get((dim, anchor, c.key)), base["cells"].get(
+                    f"{dim}|{anchor}|{c.key}")
+                if now is None or was is None or not now.cpu or not was["cpu"]:
+                    row.append("–")
+                    continue
+                n = min(len(now.cpu), len(was["cpu"]))
+                a, b = float(np.median(now.cpu[:n])), float(np.median(was["cpu"][:n]))
+                row.append(f"{a:.1f} / {b:.1f} = {a / b:.2f}×")
+            lines.append(f"| {dim}D | {anchor} | " + " | ".join(row) + " |")
+    return lines
+
+
+def _as_json(cells: dict, streams: dict) -> dict:
+    return {"cells": {f"{d}|{a}|{k}": {"wall": c.wall, "cpu": c.cpu, "wanted": c.wanted,
+                                      "stopped": c.stopped}
+                      for (d, a, k), c in cells.items()},
+            "streams": {f"{d}|{sc}": t for (d, sc), t in streams.items()}}
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
@@ -325,6 +391,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
                     help="each frame's time_limit_ms (default none: every frame runs to "
                          "its end); bounds a smoke run")
     ap.add_argument("--no-stream", action="store_true", help="skip stream ÷ single")
+    ap.add_argument("--baseline", default=None, metavar="REV",
+                    help="also time the code of git revision REV on the same frames, in "
+                         "the same run (a temporary worktree), and report now ÷ baseline")
+    ap.add_argument("--json", default=None, metavar="PATH", help=argparse.SUPPRESS)
     ap.add_argument("--save", default=None, metavar="PATH",
                     help="also write the tables, with the machine and versions, to PATH "
                          "(e.g. benchmarks/results/speed.md)")
@@ -343,6 +413,15 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
+    base, base_rev = None, None
+    if args.baseline:
+        raw = list(sys.argv[1:] if argv is None else argv)
+        child = [a for i, a in enumerate(raw) if a not in ("--baseline", "--save")
+                 and (i == 0 or raw[i - 1] not in ("--baseline", "--save"))]
+        base_rev = revision(args.baseline)
+        print(f"timing the baseline {base_rev} first", file=sys.stderr, flush=True)
+        with checkout(args.baseline) as pkg:
+            base = run_child(pkg, Path(__file__).resolve(), child)
     load_methods()
     columns = tuple(c for c in COLUMNS if c.key in args.columns
                     and (c.method in METHODS or c.method == "known"))
@@ -370,7 +449,12 @@ def main(argv: list[str] | None = None) -> int:
             if dim in args.dims:
                 streams[(dim, scenario)] = run_stream(
                     dim, scenario, STREAM_QUICK_FRAMES if args.quick else n)
+    if args.json:
+        Path(args.json).write_text(json.dumps(_as_json(cells, streams)))
+        return 0
     lines = report(cells, streams, args, columns)
+    if base is not None:
+        lines += baseline_lines(cells, base, base_rev, args, columns)
     lines += ["", f"Wall time of the run: {time.perf_counter() - t0:.0f} s."]
     print("\n".join(lines))
     if args.save:
