@@ -30,7 +30,7 @@ import numpy as np
 from rodforce.constraints.friction import SlidingDirection
 from rodforce.errors import InputError
 from rodforce.solver.fit.batch_qp import block_frames, local_frames, solve_faces
-from rodforce.solver.search import schur_jit
+from rodforce.solver.search import dual_jit, schur_jit
 from rodforce.solver.search.multipliers import best_multipliers, cholesky_batch, forward_batch
 
 PIVOT_TOL = 1e-8
@@ -42,6 +42,8 @@ LAMBDA_GRID = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2
 ones matter with a known anchor, where the tangential parts are observable: there the
 best multipliers were 1e-11–1e-6, and from 1e-6 up 15 % of a frame's open three-force
 supports had no positive definite Lagrangian at all (bound −inf)."""
+MULTIPLIER_STEPS = 12
+"""Projected Newton steps of the per-force multipliers (:func:`dual_bounds`)."""
 TRIPLE_CHUNK = 16
 """First indices per compiled triple pass: the deadline is polled between passes (a
 pass over 16 first indices of a 141-candidate 3D grid is a few milliseconds)."""
@@ -223,7 +225,7 @@ def bound_system(
 def dual_bounds(
     Hs: np.ndarray, gs: np.ndarray, tangents: np.ndarray, mu: float,
     sliding: SlidingDirection, rhos: tuple[float, ...] = LAMBDA_GRID,
-    per_force: bool = False,
+    per_force: bool = False, compiled: bool = True,
 ) -> np.ndarray:
     """Per-support lower bound (B,) of ``min ½xᵀHx − gᵀx`` under friction and sliding.
 
@@ -238,6 +240,11 @@ def dual_bounds(
     (``sign · F_t ≥ 0``, the convex hull of the friction set for each sign), by the
     face enumeration of :func:`constrained_batch` without the friction rows.
     Parameters as :func:`constrained_batch`.
+
+    ``compiled`` (the default) computes it support by support in
+    :func:`rodforce.solver.search.dual_jit.dual_values`, 5× faster; the numpy batches
+    below are the reference it is tested against (equal to ~1e-14 with a common
+    multiplier, ~1e-8 relative per force, where the Newton paths round differently).
     """
     B, K, d = tangents.shape
     Q = block_frames(tangents)
@@ -247,6 +254,11 @@ def dual_bounds(
     diag = np.diagonal(Hl, axis1=1, axis2=2).reshape(B, K, d)
     w = np.concatenate([np.ones((B, K, 1)), np.full((B, K, d - 1), -mu * mu)], 2)
     w = (w * np.mean(diag[..., 1:], axis=2, keepdims=True)).reshape(B, K * d)
+    if compiled:
+        sel, codes, signs = dual_jit.sliding_faces(K, d, tuple(sliding.signs()))
+        return dual_jit.dual_values(np.ascontiguousarray(Hl), np.ascontiguousarray(gl), w,
+                                    np.asarray(rhos, dtype=float), K, d, bool(per_force),
+                                    sel, codes, signs, PIVOT_TOL, MULTIPLIER_STEPS)
     eye = np.eye(K * d)
     best = np.full(B, -np.inf)
     best_rho = np.full(B, np.nan)
@@ -261,7 +273,7 @@ def dual_bounds(
         for k in range(K):
             W[:, k, k * d:(k + 1) * d] = w[:, k * d:(k + 1) * d]
         rho0 = np.repeat(np.nan_to_num(best_rho)[:, None], K, axis=1)
-        q, rho_k = best_multipliers(Hl, gl, W, rho0, PIVOT_TOL)
+        q, rho_k = best_multipliers(Hl, gl, W, rho0, PIVOT_TOL, MULTIPLIER_STEPS)
         better = q > best
         best = np.where(better, q, best)
         shift = np.where(better[:, None], np.einsum("bkn,bk->bn", W, rho_k), shift)
