@@ -29,6 +29,7 @@ from functools import lru_cache
 import numpy as np
 
 from rodforce.constraints.friction import FrictionCone, SlidingDirection
+from rodforce.solver.fit import faces_jit
 from rodforce.solver.fit.support_fit import constrained_forces
 
 
@@ -134,9 +135,35 @@ class BatchSolution:
     face: np.ndarray  # (B, K*d, K*d): columns span the optimum's face (zero-padded)
 
 
+COMPILED_FROM = 16
+"""Batches of at least this many supports go to the compiled enumeration
+(:mod:`rodforce.solver.fit.faces_jit`); smaller ones (the polish's single supports,
+whose answers are the reply's) keep the numpy path."""
+
+
+@lru_cache(maxsize=64)
+def _compiled_faces(K: int, d: int, mu: float | None, signs: tuple[int, ...], relax: bool
+                    ) -> tuple[np.ndarray, ...]:
+    """The face template as :func:`rodforce.solver.fit.faces_jit.best_faces` takes it:
+    (basis, rows, coefs, padded, codes, sgn)."""
+    basis, _, pad, codes, sgn = _face_groups(K, d, mu, signs, relax)[0]
+    rows, coefs = faces_jit.sparse_columns(basis)
+    padded = np.einsum("caa->ca", pad) == 1.0
+    return basis, rows, coefs, padded, np.ascontiguousarray(codes, dtype=np.int64), sgn
+
+
 def solve_faces(Hl, gl, K, d, mu, signs, relax):
     """Best feasible face per support (local coordinates): (value, u, face basis)."""
     B = len(gl)
+    if B >= COMPILED_FROM:
+        basis, rows, coefs, padded, codes, sgn = _compiled_faces(K, d, mu, tuple(signs),
+                                                                 relax)
+        wedge = mu is not None and not relax and d == 2
+        best, best_u, best_c = faces_jit.best_faces(
+            np.ascontiguousarray(Hl), np.ascontiguousarray(gl), rows, coefs, padded, codes,
+            sgn, K, d, float(mu or 0.0), wedge)
+        face = np.where((best_c >= 0)[:, None, None], basis[np.maximum(best_c, 0)], 0.0)
+        return best, best_u, face
     best = np.full(B, np.inf)
     best_u = np.zeros((B, K * d))
     best_face = np.zeros((B, K * d, K * d))

@@ -2,7 +2,8 @@
 
 - :mod:`.branch_bound` — the exact search over supports of one size (``global``);
 - :mod:`.bounds` — its lower bounds; :mod:`.multipliers` — per-force Lagrange multipliers;
-  :mod:`.schur_jit`, :mod:`.dual_jit` — their compiled kernels (numba; :func:`warm_up`);
+  :mod:`.schur_jit`, :mod:`.dual_jit` and ``fit.faces_jit`` — their compiled kernels
+  (numba; :func:`warm_up`);
 - :mod:`.relaxation`, :mod:`.relaxed_supports` — the group-sparse convex relaxation and
   the supports it yields (``convex``);
 - :mod:`.polish` — moving a grid support off the grid;
@@ -14,7 +15,9 @@
 def warm_up() -> None:
     """Compile, or load from numba's cache, every kernel of the exact search, so that no
     request pays for it (~1.5 s from the cache; ~30–60 s the first time on a machine)."""
+    from rodforce.solver.fit import faces_jit
     from rodforce.solver.search import dual_jit, schur_jit
 
     schur_jit.warm_up()
     dual_jit.warm_up()
+    faces_jit.warm_up()

@@ -32,7 +32,10 @@ MAX_TRIPLES = 10_000_000
 # Unit costs (ms) measured on one core of the 2-core CI machine (benchmarks/speed_*.py
 # and the M-sweep in the commit that added this module), rounded up.
 MS_PER_GRAM_ENTRY = 4.5e-8  # per n·d·(M·d)²
-MS_PER_PAIR = 1.0e-3  # global's pair bound passes (1 for pairs, 1 begun for triples), M ≈ 1000
+# global's pair bound passes (1 for pairs, 1 begun for triples): compiled
+# (solver/search/schur_jit.py), 16 652 pairs of a 192-candidate 2D grid in 1.8-2.1 ms
+# on a loaded machine; 1e-3 when they were numpy passes.
+MS_PER_PAIR = 2.0e-4
 MS_PER_FACTOR_FLOP = 2.5e-7  # convex's Cholesky and solves, per (M·d)³ / 3
 
 
