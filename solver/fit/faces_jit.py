@@ -143,11 +143,3 @@ def best_faces(Hl, gl, rows, coefs, padded, codes, sgn, K, d, mu,
                 best_u[s, :] = uf
     return best, best_u, best_c
 
-
-def warm_up() -> None:
-    """Compile (or load from numba's cache) :func:`best_faces` on a tiny batch."""
-    from rodforce.solver.fit.batch_qp import COMPILED_FROM, solve_faces
-
-    n = 4
-    solve_faces(np.eye(n)[None].repeat(COMPILED_FROM, 0), np.ones((COMPILED_FROM, n)), 2, 2,
-                0.3, [1, -1], False)
