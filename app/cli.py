@@ -189,6 +189,11 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     serve = _extra("rodforce.app.server", "service").serve
 
+    if args.worker_kind is not None:
+        # Through the environment, where the service reads its settings (and which the
+        # worker processes inherit), so that --worker-kind and RODFORCE_WORKER_KIND are
+        # one setting.
+        os.environ["RODFORCE_WORKER_KIND"] = args.worker_kind
     serve(host=args.host, port=args.port, workers=args.workers)
     return 0
 
@@ -278,7 +283,12 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("serve", help="start the HTTP service")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
-    p.add_argument("--workers", type=int, default=None, help="solver worker threads")
+    p.add_argument("--workers", type=int, default=None, help="solver workers, each a "
+                   "process (default: RODFORCE_WORKERS, else one per core)")
+    p.add_argument("--worker-kind", choices=("processes", "threads"), default=None,
+                   help="processes (default; RODFORCE_WORKER_KIND): estimates, batches and "
+                   "sequences solve in the worker processes, one core each; threads: all "
+                   "solves on threads of the one process (share about one core)")
     p.set_defaults(func=cmd_serve)
     args = parser.parse_args(argv)
     try:

@@ -24,7 +24,6 @@ from rodforce.app.schemas import (
     SimulateResponse,
 )
 from rodforce.app.sequence_schemas import SequenceRequest, SequenceResponse
-from rodforce.app.sequences import run_sequence
 from rodforce.app.service import Service, all_finite
 from rodforce.errors import InputError
 
@@ -71,7 +70,7 @@ async def estimate(body: EstimateRequest, request: Request) -> Response:
     ctx.update(nodes=body.centerline.n_points, frames=1)
     svc.require_ready()
     problem, warnings = svc.prepare(body)
-    out, queue_ms = await svc.run("estimate", svc.solve_frame, problem, warnings)
+    out, queue_ms = await svc.solve_one(problem, warnings)
     ctx.update(queue_ms=round(queue_ms, 2), solve_ms=round(out.solve_ms, 2), method=out.method)
     if out.error is not None:
         raise out.error
@@ -89,9 +88,9 @@ async def estimate_batch(body: BatchRequest, request: Request) -> dict:
     svc, ctx = _svc(request), _ctx(request)
     t0 = time.perf_counter()
     n = _frames_within_limit(svc, ctx, len(body.frames), "batches")
-    # Validating and solving the frames is CPU work: all of it runs on one worker.
-    (items, nodes, solve_ms), queue_ms = await svc.run(
-        "estimate/batch", svc.estimate_batch, body, ctx.get("request_id"))
+    # Validating and solving the frames is CPU work: all of it runs on one worker (a
+    # worker process, when the service has them).
+    (items, nodes, solve_ms), queue_ms = await svc.solve_batch(body, ctx.get("request_id"))
     ctx.update(nodes=nodes, queue_ms=round(queue_ms, 2), solve_ms=round(solve_ms, 2))
     ok = sum(1 for it in items if it["ok"])
     return {"results": items, "succeeded": ok, "failed": n - ok,
@@ -109,8 +108,7 @@ async def estimate_sequence(body: SequenceRequest, request: Request) -> dict:
     one worker."""
     svc, ctx = _svc(request), _ctx(request)
     _frames_within_limit(svc, ctx, len(body.frames), "sequences")
-    reply, queue_ms = await svc.run("estimate/sequence", run_sequence, svc, body,
-                                    ctx.get("request_id"))
+    reply, queue_ms = await svc.solve_sequence(body, ctx.get("request_id"))
     ctx.update(queue_ms=round(queue_ms, 2), solve_ms=round(reply["time_ms"], 2))
     return reply
 
@@ -184,19 +182,24 @@ async def healthz() -> dict:
     return {"status": "ok"}
 
 
-@ops.get("/readyz", summary="Readiness: solvers imported and warmed",
+@ops.get("/readyz", summary="Readiness: solvers imported and warmed (in every worker process)",
          responses={503: {"description": "Still warming up (or warm-up failed)"}})
 async def readyz(request: Request):
     svc = _svc(request)
     if svc.pool.closed or not svc.ready.is_set():
         status = "failed" if svc.warmup_error else "warming_up"
         status = "shutting_down" if svc.pool.closed else status
-        return JSONResponse({"status": status, "error": svc.warmup_error}, status_code=503,
+        body = {"status": status, "error": svc.warmup_error}
+        if status == "warming_up":  # this process's solvers, or the worker processes
+            body["waiting_for"] = svc.waiting_for
+        return JSONResponse(body, status_code=503,
                             headers={"Retry-After": str(svc.settings.retry_after_s)})
     from rodforce.solver.methods.estimate import METHODS
 
     return {"status": "ready", "methods": sorted(METHODS), "warmup_ms": svc.warmup_ms,
-            "workers": svc.pool.workers, "queue_size": svc.pool.queue_size}
+            "workers": svc.pool.workers, "queue_size": svc.pool.queue_size,
+            "worker_kind": svc.settings.worker_kind,
+            "processes": svc.pool.processes() if svc.pool.has_processes else []}
 
 
 @ops.get("/metrics", summary="Prometheus metrics", response_class=Response)

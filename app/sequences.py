@@ -56,16 +56,16 @@ def render(svc, base: dict, outcome: FrameOutcome, warnings: list[str], prefix: 
     """A frame's reply entry from its outcome."""
     result = outcome.result if outcome.error is None else outcome.error
     if isinstance(result, FrameFailed):
-        svc.metrics.frames.labels("sequence", "invalid").inc()
+        svc.count_frame("sequence", "invalid")
         return {**base, "error": result.error.body(request_id)}
     if isinstance(result, Exception):
         err = svc.error_of(result, prefix)
         kind = "failed" if err.status >= 500 else "invalid"
-        svc.metrics.frames.labels("sequence", kind).inc()
+        svc.count_frame("sequence", kind)
         return {**base, "error": err.body(request_id)}
     body = estimate_response(result)
     body["warnings"] = list(body.get("warnings", [])) + warnings
-    svc.metrics.frames.labels("sequence", "ok").inc()
+    svc.count_frame("sequence", "ok")
     return {**body, **base}
 
 
@@ -84,7 +84,8 @@ def _name_of(base: dict):
 
 
 def run_sequence(svc, body: SequenceRequest, request_id: str | None = None) -> dict:
-    """The ``/v1/estimate/sequence`` reply (on a worker thread)."""
+    """The ``/v1/estimate/sequence`` reply (on a worker: a thread, or a worker process's
+    service, :mod:`rodforce.app.worker`)."""
     t0 = time.perf_counter()
     bases, problems, notes = [], [], []
     for i, raw in enumerate(body.frames):

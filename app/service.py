@@ -1,8 +1,17 @@
 """What the routes share: settings, solver pool, metrics, readiness, and the solve calls.
 
 No maths here: requests are turned into solver inputs by ``app.schemas``, limits are
-checked against the settings, and the solver is called on a worker thread. Every
-failure of a frame becomes an :class:`app.errors.ApiError` with the field named.
+checked against the settings, and the solver is called on a worker (a worker process,
+:mod:`rodforce.app.worker`, or a thread of this one). Every failure of a frame becomes an
+:class:`app.errors.ApiError` with the field named.
+
+Where each solve runs, with ``worker_kind="processes"``: ``/v1/estimate``,
+``/v1/estimate/batch`` and ``/v1/estimate/sequence`` in the worker processes
+(:meth:`Service.solve_one`, :meth:`Service.solve_batch`, :meth:`Service.solve_sequence`);
+a stream's frames (its tracker lives in this process for the stream's life), calibration
+and simulation on threads of this process. All take the same ``workers + queue_size``
+slots. A substituted ``estimate_fn`` (a test's slow or failing solver) lives in this
+process only, so while one is set those three run on threads too.
 """
 
 from __future__ import annotations
@@ -16,12 +25,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from prometheus_client import Counter
+
 from rodforce.app import errors
 from rodforce.app.errors import ApiError
 from rodforce.app.metrics import Metrics
-from rodforce.app.pool import PoolClosed, QueueFull, SolverPool
+from rodforce.app.pool import PoolClosed, QueueFull, SolverPool, WorkerLost, WorkerStartFailed
 from rodforce.app.render import estimate_response
 from rodforce.app.schemas import BatchRequest, EstimateRequest
+from rodforce.app.sequence_schemas import SequenceRequest
+from rodforce.app.sequences import run_sequence
 from rodforce.app.settings import Settings
 from rodforce.errors import SOLVE_FAILURES, InputError
 from rodforce.solver.methods import estimate as est
@@ -63,8 +76,16 @@ class Service:
         self.settings = settings
         self.log = log
         self.metrics = Metrics()
+        # Kept here, not in app.metrics: only a process-backed service restarts workers.
+        self.worker_restarts = Counter(
+            "rodforce_worker_restarts_total",
+            "Worker processes that died (killed, out of memory) and were replaced",
+            registry=self.metrics.registry)
         self.pool = SolverPool(settings.workers, settings.queue_capacity,
-                               on_change=self.metrics.pool_changed)
+                               on_change=self.metrics.pool_changed, log=log,
+                               on_restart=lambda seat: self.worker_restarts.inc())
+        self.processes: list[dict] = []  # the worker processes' warm-up infos, once ready
+        self.waiting_for = "solvers"  # what readiness waits for (None once ready)
         self.ready = threading.Event()
         self.warmup_error: str | None = None
         self.warmup_ms: float | None = None
@@ -98,16 +119,93 @@ class Service:
             raise ApiError(503, "not_ready", f"service: solvers are still warming up{why}",
                            headers={"Retry-After": str(self.settings.retry_after_s)})
 
-    async def run(self, what: str, fn, *args):
-        """Run ``fn(*args)`` on the pool: ``(result, queue_ms)``; 503 when saturated."""
+    async def run(self, what: str, fn, *args, in_process: bool = False):
+        """Run ``fn(*args)`` on the pool (in a worker process with ``in_process``):
+        ``(result, queue_ms)``; 503 when saturated or when the process died under it."""
         try:
-            result, queue_ms = await self.pool.run(fn, *args)
+            result, queue_ms = await self.pool.run(fn, *args, in_process=in_process)
         except PoolClosed:  # not "busy": a stopping replica must not look overloaded
             raise self.stopping(what) from None
         except QueueFull:
             raise self.busy(what) from None
+        except WorkerLost as exc:
+            self.log.error("worker process lost a request", extra={"what": what,
+                                                                   "pid": exc.pid})
+            raise ApiError(
+                503, "worker_lost",
+                f"{what}: the solver process handling this request ended before it "
+                "answered (killed, or out of memory); a new one is starting. Retry; if "
+                "this request fails the same way again, it may be what stops the process "
+                "(make it smaller)",
+                headers={"Retry-After": str(self.settings.retry_after_s)}) from None
         self.metrics.queue_wait.observe(queue_ms / 1e3)
         return result, queue_ms
+
+    # ------------------------------------------------------------ where a solve runs
+
+    @property
+    def in_processes(self) -> bool:
+        """Estimates, batches and sequences go to the worker processes: the service has
+        them and ``estimate_fn`` is the real solver (a substitute lives here only)."""
+        return self.pool.has_processes and self.estimate_fn is est.estimate
+
+    async def run_in_worker(self, what: str, entry, *args):
+        """Run a :mod:`rodforce.app.worker` entry in a worker process: ``(value,
+        queue_ms)``; its metrics are counted here, the ApiError it raised re-raised."""
+        from rodforce.app import worker  # here: app.worker imports this module
+
+        reply, queue_ms = await self.run(what, entry, *args, in_process=True)
+        self.count_reply(reply)
+        if reply.raised is not None:
+            raise worker.error_from(reply.raised)
+        return reply.value, queue_ms
+
+    async def solve_one(self, problem: Problem, warnings: list[str]
+                        ) -> tuple[FrameOutcome, float]:
+        """``/v1/estimate``'s solve: ``(outcome, queue_ms)``."""
+        if not self.in_processes:
+            return await self.run("estimate", self.solve_frame, problem, warnings)
+        from rodforce.app import worker
+
+        value, queue_ms = await self.run_in_worker("estimate", worker.solve_frame, problem,
+                                                   warnings)
+        return worker.outcome_from(value), queue_ms
+
+    async def solve_batch(self, body: BatchRequest, request_id: str | None):
+        """``/v1/estimate/batch``'s validation and solves: ``((items, nodes, solve_ms),
+        queue_ms)``, as :meth:`estimate_batch`."""
+        if not self.in_processes:
+            return await self.run("estimate/batch", self.estimate_batch, body, request_id)
+        from rodforce.app import worker
+
+        return await self.run_in_worker("estimate/batch", worker.solve_batch, body,
+                                        request_id)
+
+    async def solve_sequence(self, body: SequenceRequest, request_id: str | None):
+        """``/v1/estimate/sequence``'s reply: ``(reply, queue_ms)``."""
+        if not self.in_processes:
+            return await self.run("estimate/sequence", run_sequence, self, body, request_id)
+        from rodforce.app import worker
+
+        return await self.run_in_worker("estimate/sequence", worker.solve_sequence, body,
+                                        request_id)
+
+    # ------------------------------------------------------------ metrics
+
+    def count_frame(self, kind: str, outcome: str, n: int = 1) -> None:
+        """``rodforce_frames_total{kind, outcome}`` += n (a worker process tallies it)."""
+        self.metrics.frames.labels(kind, outcome).inc(n)
+
+    def observe_solve(self, kind: str, method: str, seconds: float) -> None:
+        """One solve's time in ``rodforce_solver_duration_seconds``."""
+        self.metrics.solver_time.labels(kind, method).observe(seconds)
+
+    def count_reply(self, reply) -> None:
+        """Count what a worker process's solves tallied (:class:`app.worker.Reply`)."""
+        for kind, outcome, n in reply.frames:
+            self.count_frame(kind, outcome, n)
+        for kind, method, seconds in reply.solves:
+            self.observe_solve(kind, method, seconds)
 
     # ------------------------------------------------------------ preparing a frame
 
@@ -136,7 +234,7 @@ class Service:
         return dataclasses.replace(problem, time_limit_ms=limit,
                                    max_grid_candidates=s.max_grid_candidates), warnings
 
-    # ------------------------------------------------------------ solving (worker thread)
+    # ------------------------------------------------------------ solving (on a worker)
 
     def solve_frame(self, problem: Problem, warnings: list[str], prefix: str = "") -> FrameOutcome:
         """Solve one frame; never raises (the outcome carries the error)."""
@@ -154,9 +252,9 @@ class Service:
             out.error = self.error_of(exc, prefix)
         out.solve_ms = (time.perf_counter() - t0) * 1e3
         kind = "ok" if out.error is None else ("failed" if out.error.status >= 500 else "invalid")
-        self.metrics.frames.labels("estimate", kind).inc()
+        self.count_frame("estimate", kind)
         if out.error is None:
-            self.metrics.solver_time.labels("estimate", out.method).observe(out.solve_ms / 1e3)
+            self.observe_solve("estimate", out.method, out.solve_ms / 1e3)
         return out
 
     def error_of(self, exc: Exception, prefix: str = "") -> ApiError:
@@ -191,7 +289,7 @@ class Service:
 
     def estimate_batch(self, body: BatchRequest, request_id: str | None = None
                        ) -> tuple[list[dict], int, float]:
-        """Validate and solve every frame, in order, on this worker thread.
+        """Validate and solve every frame, in order, on this worker.
 
         Returns the result items (``app.schemas.BatchItem`` dicts), the total node
         count and the summed solve time (ms). A bad frame gets an error item.
@@ -218,7 +316,7 @@ class Service:
                 else:
                     item["error"] = out.error.body(request_id)
                 continue
-            self.metrics.frames.labels("estimate", "invalid").inc()
+            self.count_frame("estimate", "invalid")
             item["error"] = err.body(request_id)
         return items, nodes, solve_ms
 
@@ -239,19 +337,26 @@ class Service:
         self.example = data
 
     def warm_up(self) -> None:
-        """Import CVXPY and the solvers and run each path once (off the event loop).
+        """Import CVXPY and the solvers and run each path once (off the event loop); with
+        worker processes, start them and wait until each has done the same.
 
-        Failing imports keep the service unready; a failing warm-up solve is only logged.
+        Failing imports (here or in a worker process) keep the service unready; a failing
+        warm-up solve is only logged.
         """
         t0 = time.perf_counter()
-        try:
-            est.warm_up()
-        except Exception as exc:
-            self.warmup_error = f"{type(exc).__name__}: {exc}"
-            self.log.exception("warm-up failed")
+        started = None
+        if self.settings.worker_kind == "processes":
+            from rodforce.app import worker
+
+            # The processes warm (in parallel) while this one does.
+            spec = worker.process_spec(self.settings, self.example)
+            started = threading.Thread(target=self._start_processes, args=(spec,),
+                                       name="rodforce-workers", daemon=True)
+            started.start()
+        error = self.warm_solvers()
+        if error is not None:
+            self.warmup_error = error
             return
-        if self.example is not None:
-            self._warm_methods()
         try:
             from rodforce.app import isolate
 
@@ -259,13 +364,40 @@ class Service:
         except Exception as exc:
             self.log.error("simulator check failed: /v1/simulate will fail",
                            extra={"error": f"{type(exc).__name__}: {exc}"})
+        if started is not None:
+            self.waiting_for = "worker processes"
+            started.join()
+            if self.warmup_error is not None:
+                return
+        self.waiting_for = None
         self.warmup_ms = (time.perf_counter() - t0) * 1e3
         self.metrics.ready.set(1)
         self.ready.set()
         self.log.info("ready", extra={"warmup_ms": round(self.warmup_ms, 1),
                                       "methods": sorted(est.METHODS),
                                       "workers": self.pool.workers,
+                                      "worker_kind": self.settings.worker_kind,
+                                      "processes": [p.get("pid") for p in self.processes],
                                       "queue_size": self.pool.queue_size})
+
+    def _start_processes(self, spec) -> None:
+        try:
+            self.processes = self.pool.start_processes(spec)
+        except WorkerStartFailed as exc:
+            self.warmup_error = f"worker process: {exc}"
+            self.log.error("a worker process failed to start", extra={"error": str(exc)[:300]})
+
+    def warm_solvers(self) -> str | None:
+        """Import the methods and run CVXPY once, then (with an example) one solve per
+        method: None, or what failed to import (logged)."""
+        try:
+            est.warm_up()
+        except Exception as exc:
+            self.log.exception("warm-up failed")
+            return f"{type(exc).__name__}: {exc}"
+        if self.example is not None:
+            self._warm_methods()
+        return None
 
     def _warm_methods(self) -> None:
         """One solve per available method on the example (errors only logged)."""

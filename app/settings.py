@@ -15,7 +15,13 @@ RODFORCE_MAX_NODES                 4000                    centerline points per
 RODFORCE_MAX_GRID_CANDIDATES       1000                    contact grid candidates per frame
 RODFORCE_MAX_BATCH_FRAMES          500                     frames per batch request
 RODFORCE_MAX_LOADS                 10                      loads per simulate request
-RODFORCE_WORKERS                   number of CPU cores     solver worker threads
+RODFORCE_WORKERS                   CPU cores (affinity,    solver workers: solves at once
+                                   cgroup CPU quota)
+RODFORCE_WORKER_KIND               processes               ``processes``: estimates, batches and
+                                                           sequences solve in one worker process
+                                                           per worker; ``threads``: every solve
+                                                           on a thread of the one process (see
+                                                           below; ``Settings()`` in code: threads)
 RODFORCE_QUEUE_SIZE                2 x workers             solves waiting for a worker (503 above)
 RODFORCE_MAX_TIME_LIMIT_MS         5000                    cap (and default) of ``time_limit_ms``
 RODFORCE_RETRY_AFTER_S             1                       ``Retry-After`` sent with a 503
@@ -29,10 +35,20 @@ RODFORCE_STREAM_MAX_FRAMES         100000                  frames per ``/v1/stre
 RODFORCE_MAX_STREAMS               64                      ``/v1/stream`` connections open at once
                                                            (the whole service; 1013 above it)
 =================================  ======================  ========================================
+
+Worker kinds: with ``processes`` the ``/v1/estimate``, ``/v1/estimate/batch`` and
+``/v1/estimate/sequence`` solves run in ``RODFORCE_WORKERS`` worker processes
+(:mod:`rodforce.app.worker`), so that N workers use N cores; streams, calibration and
+simulation stay on threads of the main process. Both kinds admit at most ``workers +
+queue size`` solves for the whole service. Settings read from the environment (``rodforce
+serve``, the image, ``uvicorn --factory``) default to ``processes``; a ``Settings`` built
+in code (the tests, an embedding application, the command line's one-off solves) defaults
+to ``threads``, so that nothing is spawned unless asked for.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from collections.abc import Mapping
@@ -44,18 +60,51 @@ PREFIX = "RODFORCE_"
 # installed wheel has it too.
 DEFAULT_EXAMPLE = Path(__file__).resolve().parent / "viewer" / "examples" / "frame_known.json"
 LOG_LEVELS = ("debug", "info", "warning", "error")
+WORKER_KINDS = ("processes", "threads")
 # What an API key may contain: a browser sends it as the WebSocket subprotocol
 # ``key.<API key>`` (it cannot set ``X-API-Key`` on a WebSocket), and a subprotocol must be
 # an HTTP token; these characters are tokens everywhere, and safe in a header and a URL.
 API_KEY_RE = re.compile(r"[A-Za-z0-9._~-]+")
 
 
-def available_cores() -> int:
-    """The cores this process may run on (its CPU affinity), at least 1."""
+# Where a container's CPU quota is (cgroup v2, then v1): ``docker run --cpus 2`` on a
+# 64-core host leaves the affinity at 64 cores and sets the quota to 2.
+_CPU_MAX = Path("/sys/fs/cgroup/cpu.max")
+_CFS = (Path("/sys/fs/cgroup/cpu/cpu.cfs_quota_us"), Path("/sys/fs/cgroup/cpu/cpu.cfs_period_us"))
+
+
+def cpu_quota(cpu_max: Path = _CPU_MAX, cfs: tuple[Path, Path] = _CFS) -> float | None:
+    """The CPUs the cgroup quota allows (``cpu.max`` or ``cpu.cfs_quota_us``), or None
+    when there is no quota or it cannot be read."""
     try:
-        return max(len(os.sched_getaffinity(0)), 1)
+        quota, period = cpu_max.read_text().split()[:2]
+    except (OSError, ValueError):
+        try:
+            quota, period = (f.read_text().strip() for f in cfs)
+        except (OSError, ValueError):
+            return None
+    try:
+        q, p = float(quota), float(period)
+    except ValueError:  # "max": no quota
+        return None
+    return q / p if q > 0 and p > 0 else None
+
+
+def available_cores() -> int:
+    """The cores this process may run on: its CPU affinity, capped by a cgroup CPU
+    quota (rounded up), at least 1.
+
+    A worker process per core is the default, and each costs memory: counting a 64-core
+    host's cores in a container limited to 2 CPUs would start 64 of them.
+    """
+    try:
+        cores = max(len(os.sched_getaffinity(0)), 1)
     except AttributeError:  # not on Linux
-        return max(os.cpu_count() or 1, 1)
+        cores = max(os.cpu_count() or 1, 1)
+    quota = cpu_quota()
+    if quota is not None:
+        cores = min(cores, max(math.ceil(quota), 1))
+    return cores
 
 
 @dataclass(frozen=True)
@@ -70,6 +119,8 @@ class Settings:
     max_batch_frames: int = 500
     max_loads: int = 10
     workers: int = field(default_factory=available_cores)
+    # Threads unless asked for (see the module docstring); from_env defaults to processes.
+    worker_kind: str = "threads"
     queue_size: int | None = None  # None: 2 x workers
     max_time_limit_ms: float = 5000.0
     retry_after_s: int = 1
@@ -104,6 +155,9 @@ class Settings:
             raise bad("stream_max_frames", "must be >= 1")
         if self.max_streams < 1:
             raise bad("max_streams", "must be >= 1")
+        if self.worker_kind not in WORKER_KINDS:
+            raise bad("worker_kind", f"must be one of {', '.join(WORKER_KINDS)}, got "
+                      f"{self.worker_kind!r}")
         if self.log_level not in LOG_LEVELS:
             raise bad("log_level", f"must be one of {', '.join(LOG_LEVELS)}")
         if self.api_key is not None and not self.api_key:
@@ -134,7 +188,9 @@ class Settings:
     def from_env(cls, env: Mapping[str, str] | None = None, **overrides) -> Settings:
         """Settings from ``RODFORCE_*`` variables of ``env`` (default ``os.environ``).
 
-        Keyword ``overrides`` win over the environment (the CLI's ``--workers``).
+        Keyword ``overrides`` win over the environment (the CLI's ``--workers``). Unlike
+        ``Settings()``, ``worker_kind`` defaults to ``processes``: this is how a deployed
+        service reads its settings.
 
         Raises
         ------
@@ -172,5 +228,6 @@ class Settings:
             kw["log_level"] = v.lower()
         if (v := get("example_file")) is not None:
             kw["example_file"] = Path(v)
+        kw["worker_kind"] = (get("worker_kind") or "processes").lower()
         kw.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kw)

@@ -14,8 +14,11 @@ from tests.helpers import EXAMPLES, running_app
 
 @pytest.fixture(scope="session")
 def client() -> Iterator[TestClient]:
-    """The default app (no API key, 2 workers), shared by the read-only tests."""
-    with running_app(workers=2) as c:
+    """The default app (no API key, 2 workers), shared by the read-only tests. Threads:
+    tests substitute ``estimate_fn`` and block workers with closures, and a thread app
+    starts in a fraction of a process app's time (tests/app/test_worker_processes.py has
+    those)."""
+    with running_app(workers=2, worker_kind="threads") as c:
         yield c
 
 
