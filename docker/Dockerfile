@@ -35,10 +35,13 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    # one BLAS thread per solve; the service's worker pool gives the parallelism
+    # one BLAS thread per solve; the service's worker processes give the parallelism
     OPENBLAS_NUM_THREADS=1 \
     MKL_NUM_THREADS=1 \
     OMP_NUM_THREADS=1 \
+    # `rodforce serve` solves in RODFORCE_WORKERS worker processes (unset: one per CPU
+    # the container may use, its --cpus quota included); docs/service.md, "Worker processes"
+    RODFORCE_WORKER_KIND=processes \
     RODFORCE_EXAMPLE_FILE=/opt/rodforce/examples/frame_known.json
 # Shared libraries the solver wheels link against and slim images lack: OpenMP for
 # ProxQP/HiGHS/SCIP (without it proxsuite fails to import: libgomp.so.1).

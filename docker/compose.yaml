@@ -12,8 +12,9 @@ services:
       - "127.0.0.1:8000:8000"  # publish only to the proxy host; change to suit the site
     environment:
       RODFORCE_API_KEY: ${RODFORCE_API_KEY:-}  # set it: /v1/* then requires X-API-Key
-      RODFORCE_WORKERS: ${RODFORCE_WORKERS:-2}
-      RODFORCE_QUEUE_SIZE: ${RODFORCE_QUEUE_SIZE:-4}
+      # Worker processes; empty: one per CPU of the limit below (deploy.resources.cpus).
+      RODFORCE_WORKERS: ${RODFORCE_WORKERS:-}
+      RODFORCE_QUEUE_SIZE: ${RODFORCE_QUEUE_SIZE:-}  # empty: 2 x workers
       RODFORCE_MAX_BODY_MB: ${RODFORCE_MAX_BODY_MB:-5}
       RODFORCE_MAX_TIME_LIMIT_MS: ${RODFORCE_MAX_TIME_LIMIT_MS:-5000}
       RODFORCE_LOG_LEVEL: ${RODFORCE_LOG_LEVEL:-info}
