@@ -29,6 +29,7 @@ from functools import lru_cache
 import numpy as np
 
 from rodforce.constraints.friction import FrictionCone, SlidingDirection
+from rodforce.solver import jit
 from rodforce.solver.fit import faces_jit
 from rodforce.solver.fit.support_fit import constrained_forces
 
@@ -155,7 +156,7 @@ def _compiled_faces(K: int, d: int, mu: float | None, signs: tuple[int, ...], re
 def solve_faces(Hl, gl, K, d, mu, signs, relax):
     """Best feasible face per support (local coordinates): (value, u, face basis)."""
     B = len(gl)
-    if B >= COMPILED_FROM:
+    if B >= COMPILED_FROM and jit.CACHED:
         basis, rows, coefs, padded, codes, sgn = _compiled_faces(K, d, mu, tuple(signs),
                                                                  relax)
         wedge = mu is not None and not relax and d == 2

@@ -17,7 +17,8 @@ which support is best on the grid can depend on it, never the final fit.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from rodforce.solver.jit import njit
 
 _FREE, _EDGE_POS, _EDGE_NEG = 0, 2, 3  # batch_qp's face codes
 
@@ -38,7 +39,7 @@ def sparse_columns(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows, coefs
 
 
-@njit(cache=True)
+@njit()
 def _lu_solve(A, b, x) -> bool:  # pragma: no cover - compiled
     """x = A⁻¹ b by Gaussian elimination with partial pivoting (A, b overwritten)."""
     n = A.shape[0]
@@ -66,7 +67,7 @@ def _lu_solve(A, b, x) -> bool:  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True)
+@njit()
 def best_faces(Hl, gl, rows, coefs, padded, codes, sgn, K, d, mu,
                wedge):  # pragma: no cover - compiled
     """Per support (B,): the best feasible face's value, its solution u (B, P) and index

@@ -238,8 +238,9 @@ def _record_fallback(result: Result, failed: list[dict], name: str, solver: str 
 
 
 def warm_up() -> None:
-    """Import the methods and run CVXPY + Clarabel once, so that no request pays for the
-    imports and the first compile (a service calls this before it reports ready).
+    """Import the methods, run CVXPY + Clarabel once and load the compiled search kernels,
+    so that no request pays for the imports and the first compile (a service calls this
+    before it reports ready).
 
     Raises whatever the import or the solve raises.
     """
@@ -249,6 +250,9 @@ def warm_up() -> None:
     x = cp.Variable(2)
     prob = cp.Problem(cp.Minimize(cp.sum_squares(x - np.array([1.0, 2.0]))), [x >= 0])
     prob.solve(solver=cp.CLARABEL)
+    from rodforce.solver import search
+
+    search.warm_up()  # the exact search's compiled kernels, every dimension
 
 
 LOAD_ERRORS: dict[str, str] = {}

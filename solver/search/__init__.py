@@ -17,9 +17,12 @@ def warm_up() -> None:
     request pays for it (~1.5 s from the cache; ~30–60 s the first time on a machine)."""
     import numpy as np
 
+    from rodforce.solver import jit
     from rodforce.solver.fit.batch_qp import COMPILED_FROM, solve_faces
     from rodforce.solver.search import dual_jit, schur_jit
 
+    if not jit.CACHED:  # nowhere to cache them: the numpy paths serve (rodforce.solver.jit)
+        return
     schur_jit.warm_up()
     dual_jit.warm_up()
     B = COMPILED_FROM  # a batch that takes the compiled face enumeration

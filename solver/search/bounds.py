@@ -29,8 +29,9 @@ import numpy as np
 
 from rodforce.constraints.friction import SlidingDirection
 from rodforce.errors import InputError
+from rodforce.solver import jit
 from rodforce.solver.fit.batch_qp import block_frames, local_frames, solve_faces
-from rodforce.solver.search import dual_jit, schur_jit
+from rodforce.solver.search import dual_jit, schur_jit, schur_numpy
 from rodforce.solver.search.multipliers import best_multipliers, cholesky_batch, forward_batch
 
 PIVOT_TOL = 1e-8
@@ -100,8 +101,15 @@ def enumerate_unconstrained(
     s_mm = np.ascontiguousarray(s_mm, dtype=float)
     tol = 1e-9
     spacing = float(min_spacing_mm - tol)  # j, k both in a support: s_k − s_j ≥ spacing
-    dim = schur_jit.dim_tag(d)
-    red1, red2 = schur_jit.pair_drops(Hc, gc, ref, s_mm, spacing, PIVOT_TOL, dim)
+    # First second index of each first one (never the candidate itself at spacing 0).
+    first = np.maximum(np.searchsorted(s_mm, s_mm + min_spacing_mm - tol, side="left"),
+                       np.arange(M) + 1).astype(np.int64)
+    if jit.CACHED:
+        dim = schur_jit.dim_tag(d)
+        red1, red2 = schur_jit.pair_drops(Hc, gc, ref, s_mm, spacing, PIVOT_TOL, dim)
+    else:  # no compile cache here: the numpy passes, the same values
+        red1, red2, sup3, val3, done = schur_numpy.pairs_and_triples(
+            Hc, gc, ref, float(yy), s_mm, spacing, first, 3 in sizes, expired)
     if 1 in sizes:
         out[1] = Enumeration(np.arange(M)[:, None], _nan_low(yy - red1))
     if 2 in sizes:
@@ -110,10 +118,10 @@ def enumerate_unconstrained(
         out[2] = Enumeration(np.stack([i, j], 1), _nan_low(yy - red1[i] - red2[j, i]))
     if 3 not in sizes:
         return out
-    # First second index of each first one (never the candidate itself at spacing 0).
+    if not jit.CACHED:
+        out[3] = Enumeration(sup3, val3, done, np.inf if done else -np.inf)
+        return out
     Hb = np.ascontiguousarray(H.reshape(M, d, M, d).transpose(0, 2, 1, 3))
-    first = np.maximum(np.searchsorted(s_mm, s_mm + min_spacing_mm - tol, side="left"),
-                       np.arange(M) + 1).astype(np.int64)
     N = schur_jit.count_triples(first, s_mm, spacing, 0, M)
     # int32 indices: a 192-candidate grid has 862 752 triples, and the search only ever
     # gathers a few hundred of them.
@@ -254,7 +262,7 @@ def dual_bounds(
     diag = np.diagonal(Hl, axis1=1, axis2=2).reshape(B, K, d)
     w = np.concatenate([np.ones((B, K, 1)), np.full((B, K, d - 1), -mu * mu)], 2)
     w = (w * np.mean(diag[..., 1:], axis=2, keepdims=True)).reshape(B, K * d)
-    if compiled:
+    if compiled and jit.CACHED:
         sel, codes, signs = dual_jit.sliding_faces(K, d, tuple(sliding.signs()))
         return dual_jit.dual_values(np.ascontiguousarray(Hl), np.ascontiguousarray(gl), w,
                                     np.asarray(rhos, dtype=float), K, d, bool(per_force),

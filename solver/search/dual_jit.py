@@ -31,12 +31,12 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from numba import njit
 
 from rodforce.solver.fit.batch_qp import _FREE, _face_template
+from rodforce.solver.jit import njit
 
 
-@njit(cache=True)
+@njit()
 def _cholesky(M, tol, L) -> bool:
     """Cholesky ``M = L Lᵀ`` into L; False when a pivot is ≤ ``tol`` × |M_jj| (then L is
     the identity, as ``multipliers.cholesky_batch`` leaves it)."""
@@ -61,7 +61,7 @@ def _cholesky(M, tol, L) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit()
 def _solve_chol(L, b, x) -> None:
     """x = (L Lᵀ)⁻¹ b."""
     n = L.shape[0]
@@ -77,7 +77,7 @@ def _solve_chol(L, b, x) -> None:
         x[i] = v / L[i, i]
 
 
-@njit(cache=True)
+@njit()
 def _gauss_solve(A, b, x) -> bool:
     """x = A⁻¹ b by Gaussian elimination with partial pivoting (A, b overwritten);
     False when A is singular."""
@@ -106,7 +106,7 @@ def _gauss_solve(A, b, x) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit()
 def _value(H, g, Wd, rho, tol, M, L, x) -> float:
     """q(ρ) = −½ gᵀx with x = (H + diag(Σ_k ρ_k W_k))⁻¹ g into x and its Cholesky into
     L; −inf where not positive definite."""
@@ -128,7 +128,7 @@ def _value(H, g, Wd, rho, tol, M, L, x) -> float:
     return -0.5 * q
 
 
-@njit(cache=True)
+@njit()
 def _newton(H, g, Wd, rho, tol, steps):  # pragma: no cover - compiled
     """Per-force multipliers from ``rho`` (K,) (changed in place): the best q found."""
     n = H.shape[0]
@@ -189,7 +189,7 @@ def _newton(H, g, Wd, rho, tol, steps):  # pragma: no cover - compiled
     return q
 
 
-@njit(cache=True)
+@njit()
 def _hull(Hb, g, sel, codes, sgn, d, Hf, gf, sol, uf) -> float:
     """min ½xᵀHb x − gᵀx over the sliding half-spaces: the best feasible face. Face c
     keeps the coordinates ``sel[c, a] ≥ 0`` (a selection: without friction rows every
@@ -260,7 +260,7 @@ def face_selection(basis: np.ndarray) -> np.ndarray:
     return sel
 
 
-@njit(cache=True)
+@njit()
 def dual_values(Hl, gl, w, rhos, K, d, per_force, sel, codes, sgn,
                 pivot_tol, steps):  # pragma: no cover - compiled
     """The bound (B,) of every support: Hl (B, n, n), gl (B, n), w (B, n) as above;

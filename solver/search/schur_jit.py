@@ -37,7 +37,8 @@ index it was 70 % of a three-force frame; as loops it touches each number once.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from rodforce.solver.jit import njit
 
 
 def dim_tag(d: int) -> np.ndarray:
@@ -45,7 +46,7 @@ def dim_tag(d: int) -> np.ndarray:
     return np.empty((0,) * d)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _inverse(S: np.ndarray, tol: float, out: np.ndarray, dim: np.ndarray) -> bool:
     """Closed-form inverse of the symmetric d×d ``S`` (d ≤ 3) into ``out``; False (and a
     zero ``out``) when a Cholesky pivot is ≤ ``tol`` (``tol``: PIVOT_TOL × ref)."""
@@ -86,7 +87,7 @@ def _inverse(S: np.ndarray, tol: float, out: np.ndarray, dim: np.ndarray) -> boo
     return False
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _quad(W: np.ndarray, h: np.ndarray, dim: np.ndarray) -> float:
     """``hᵀ W h`` for symmetric W (d, d)."""
     d = dim.ndim
@@ -98,7 +99,7 @@ def _quad(W: np.ndarray, h: np.ndarray, dim: np.ndarray) -> float:
     return q
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _singles(Hc, gc, ref, pivot_tol, dim):  # pragma: no cover - compiled
     """``red1`` (M,) and the inverse diagonal blocks ``Winv`` (M, d, d) (zero where not
     positive definite)."""
@@ -118,7 +119,7 @@ def _singles(Hc, gc, ref, pivot_tol, dim):  # pragma: no cover - compiled
     return red1, Winv
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _second(Hkj, Hkk, Wj, gk, gj, tol, X, S, Si, h, dim) -> float:
     """The drop of adding k once j is in: ``hᵀ S⁻¹ h`` (≥ 0), +inf when S is not
     numerically positive definite. Work arrays X, S, Si (d, d) and h (d,)."""
@@ -145,7 +146,7 @@ def _second(Hkj, Hkk, Wj, gk, gj, tol, X, S, Si, h, dim) -> float:
     return max(_quad(Si, h, dim), 0.0)
 
 
-@njit(cache=True)
+@njit()
 def pair_drops(Hc, gc, ref, s_mm, min_spacing, pivot_tol, dim):  # pragma: no cover - compiled
     """``red1`` (M,), and ``red2[k, j]`` (M, M) for every k at least ``min_spacing`` after
     j (``s_k − s_j ≥ min_spacing``; NaN elsewhere, never read)."""
@@ -172,7 +173,7 @@ def pair_drops(Hc, gc, ref, s_mm, min_spacing, pivot_tol, dim):  # pragma: no co
     return red1, red2
 
 
-@njit(cache=True)
+@njit()
 def count_triples(first, s_mm, min_spacing, i0, i1):  # pragma: no cover - compiled
     """Number of triples (i, j, k), i in [i0, i1), j ≥ first[i], k after j by
     ``min_spacing``: the rows :func:`triple_values` writes."""
@@ -186,7 +187,7 @@ def count_triples(first, s_mm, min_spacing, i0, i1):  # pragma: no cover - compi
     return n
 
 
-@njit(cache=True)
+@njit()
 def triple_values(Hb, gc, ref, red1, yy, first, s_mm, min_spacing, pivot_tol,
                   i0, i1, dim, sup, val, n):  # pragma: no cover - compiled
     """Residuals of every triple with first index in [i0, i1), written from row ``n`` of

@@ -6,7 +6,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rodforce.solver import jit
 from rodforce.solver.search.bounds import enumerate_unconstrained
+
+
+@pytest.fixture(params=["compiled", "numpy"])
+def path(request, monkeypatch):
+    """Both implementations: the compiled kernels, and the numpy passes taken where numba
+    has no writable cache (rodforce.solver.jit)."""
+    if request.param == "numpy":
+        monkeypatch.setattr(jit, "CACHED", False)
+    return request.param
 
 
 def _system(d: int, M: int, seed: int):
@@ -23,7 +33,7 @@ def _direct(H, g, yy, d, support):
 
 
 @pytest.mark.parametrize("d", [1, 2, 3])
-def test_every_support_matches_a_dense_solve(d):
+def test_every_support_matches_a_dense_solve(d, path):
     M, spacing = 18, 2.5
     H, g, yy = _system(d, M, seed=d)
     s = np.arange(M, dtype=float)
@@ -38,7 +48,7 @@ def test_every_support_matches_a_dense_solve(d):
         np.testing.assert_allclose(en[K].rss, ref, rtol=1e-7, atol=1e-7 * yy)
 
 
-def test_a_singular_candidate_gets_no_bound():
+def test_a_singular_candidate_gets_no_bound(path):
     d, M = 2, 10
     H, g, yy = _system(d, M, seed=5)
     # Candidate 4 a copy of candidate 3: any support holding both is singular.
@@ -52,7 +62,7 @@ def test_a_singular_candidate_gets_no_bound():
         assert np.all(np.isfinite(en[K].rss[~has]))
 
 
-def test_expired_deadline_marks_triples_incomplete():
+def test_expired_deadline_marks_triples_incomplete(path):
     H, g, yy = _system(2, 40, seed=1)
     en = enumerate_unconstrained(H, g, yy, np.arange(40, dtype=float), 2, (2, 3), 1.0,
                                  expired=lambda: True)
