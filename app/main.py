@@ -1,7 +1,10 @@
 """The FastAPI application: :func:`create_app`.
 
 Run it with ``rodforce serve`` (see :mod:`app.server`), or under any ASGI server as
-``uvicorn --factory app.main:create_app``.
+``uvicorn --factory app.main:create_app``. Both read the settings from the environment, so
+both solve in ``RODFORCE_WORKERS`` worker processes (:mod:`app.worker`), started and warmed
+by the lifespan below and stopped with it; uvicorn's own ``--workers`` would give each of
+its processes a set of them (``RODFORCE_WORKER_KIND=threads``: none).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from fastapi.responses import JSONResponse  # noqa: E402
 from starlette.exceptions import HTTPException as StarletteHTTPException  # noqa: E402
 
 from rodforce import __version__ as VERSION  # noqa: E402  (the installed package's)
-from rodforce.app import errors  # noqa: E402
+from rodforce.app import errors, worker  # noqa: E402  (worker: svc.worker)
 from rodforce.app.calibrate import calibrate_api, calibrate_pages  # noqa: E402
 from rodforce.app.errors import ApiError  # noqa: E402
 from rodforce.app.jsonlog import get_logger  # noqa: E402
@@ -58,6 +61,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     log = get_logger()
     log.setLevel(settings.log_level.upper())
     svc = Service(settings, log)
+    svc.worker = worker
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):

@@ -43,6 +43,7 @@ import logging
 import multiprocessing
 import os
 import signal
+import sys
 import threading
 import time
 from collections import deque
@@ -50,9 +51,30 @@ from collections.abc import Callable
 from concurrent.futures import Future, InvalidStateError, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
+from multiprocessing import spawn as _spawn
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+
+_preparation_data = _spawn.get_preparation_data
+
+
+def _without_chdir(name: str) -> dict:
+    """What a spawned worker is told before it runs, without the working directory by
+    its path: the worker already has the parent's (a new process inherits it), and using
+    it by its path fails where the path crosses a folder the service's user may not enter
+    (a working directory under a private folder): changing to it killed every worker, and
+    the same path put in place of ``''`` on ``sys.path`` made .pth files fail on it."""
+    data = _preparation_data(name)
+    data.pop("dir", None)
+    if "" in sys.path and "sys_path" in data:
+        i = sys.path.index("")
+        if i < len(data["sys_path"]):
+            data["sys_path"][i] = ""
+    return data
+
+
+_spawn.get_preparation_data = _without_chdir
 RETRY_MAX_S = 30.0  # longest wait between attempts to start a replacement process
 
 

@@ -93,6 +93,10 @@ class Service:
         self.open_streams = 0  # /v1/stream connections holding a slot (app.stream)
         # Indirection so tests can substitute a slow or failing solver.
         self.estimate_fn: Callable[[Problem], object] = est.estimate
+        # The process side (rodforce.app.worker: the entries a worker process runs and what
+        # crosses to it), given by the app that starts processes (app.main); it builds on
+        # this class, so this module does not import it. None: every solve on threads.
+        self.worker = None
 
     # ------------------------------------------------------------ admission
 
@@ -152,12 +156,10 @@ class Service:
     async def run_in_worker(self, what: str, entry, *args):
         """Run a :mod:`rodforce.app.worker` entry in a worker process: ``(value,
         queue_ms)``; its metrics are counted here, the ApiError it raised re-raised."""
-        from rodforce.app import worker  # here: app.worker imports this module
-
         reply, queue_ms = await self.run(what, entry, *args, in_process=True)
         self.count_reply(reply)
         if reply.raised is not None:
-            raise worker.error_from(reply.raised)
+            raise self.worker.error_from(reply.raised)
         return reply.value, queue_ms
 
     async def solve_one(self, problem: Problem, warnings: list[str]
@@ -165,29 +167,23 @@ class Service:
         """``/v1/estimate``'s solve: ``(outcome, queue_ms)``."""
         if not self.in_processes:
             return await self.run("estimate", self.solve_frame, problem, warnings)
-        from rodforce.app import worker
-
-        value, queue_ms = await self.run_in_worker("estimate", worker.solve_frame, problem,
+        value, queue_ms = await self.run_in_worker("estimate", self.worker.solve_frame, problem,
                                                    warnings)
-        return worker.outcome_from(value), queue_ms
+        return self.worker.outcome_from(value), queue_ms
 
     async def solve_batch(self, body: BatchRequest, request_id: str | None):
         """``/v1/estimate/batch``'s validation and solves: ``((items, nodes, solve_ms),
         queue_ms)``, as :meth:`estimate_batch`."""
         if not self.in_processes:
             return await self.run("estimate/batch", self.estimate_batch, body, request_id)
-        from rodforce.app import worker
-
-        return await self.run_in_worker("estimate/batch", worker.solve_batch, body,
+        return await self.run_in_worker("estimate/batch", self.worker.solve_batch, body,
                                         request_id)
 
     async def solve_sequence(self, body: SequenceRequest, request_id: str | None):
         """``/v1/estimate/sequence``'s reply: ``(reply, queue_ms)``."""
         if not self.in_processes:
             return await self.run("estimate/sequence", run_sequence, self, body, request_id)
-        from rodforce.app import worker
-
-        return await self.run_in_worker("estimate/sequence", worker.solve_sequence, body,
+        return await self.run_in_worker("estimate/sequence", self.worker.solve_sequence, body,
                                         request_id)
 
     # ------------------------------------------------------------ metrics
@@ -346,10 +342,8 @@ class Service:
         t0 = time.perf_counter()
         started = None
         if self.settings.worker_kind == "processes":
-            from rodforce.app import worker
-
-            # The processes warm (in parallel) while this one does.
-            spec = worker.process_spec(self.settings, self.example)
+                # The processes warm (in parallel) while this one does.
+            spec = self.worker.process_spec(self.settings, self.example)
             started = threading.Thread(target=self._start_processes, args=(spec,),
                                        name="rodforce-workers", daemon=True)
             started.start()

@@ -97,7 +97,10 @@ def outcome_from(value: tuple) -> FrameOutcome:
 
 def process_spec(settings: Settings, example: dict | None) -> ProcessSpec:
     """How the pool starts this service's worker processes."""
-    boot = BOOT.format(sites=_site_dirs(), level=settings.log_level)
+    # Absolute ones only: a relative entry (one a .pth file added) would be read against
+    # the working directory, which the service's user may not be able to list.
+    sites = [d for d in _site_dirs() if os.path.isabs(d)]
+    boot = BOOT.format(sites=sites, level=settings.log_level)
     # exec(boot, {}): in a namespace of its own, not the executor module's globals.
     return ProcessSpec(warm=warm_up, warm_args=(settings, example), initializer=exec,
                        initargs=(boot, {}), context="spawn")
