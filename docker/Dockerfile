@@ -42,7 +42,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     # `rodforce serve` solves in RODFORCE_WORKERS worker processes (unset: one per CPU
     # the container may use, its --cpus quota included); docs/service.md, "Worker processes"
     RODFORCE_WORKER_KIND=processes \
-    RODFORCE_EXAMPLE_FILE=/opt/rodforce/examples/frame_known.json
+    RODFORCE_EXAMPLE_FILE=/opt/rodforce/examples/frame_known.json \
+    # numba's compiled search kernels, compiled once at build time (below) into a folder
+    # the service's user owns: numba needs it writable even to load them
+    NUMBA_CACHE_DIR=/var/cache/rodforce/numba
 # Shared libraries the solver wheels link against and slim images lack: OpenMP for
 # ProxQP/HiGHS/SCIP (without it proxsuite fails to import: libgomp.so.1).
 RUN apt-get update \
@@ -58,6 +61,9 @@ RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
 COPY --chown=root:root examples/frame_known.json examples/frame_unknown.json \
      /opt/rodforce/examples/
 COPY --chown=root:root docker/smoke.py /opt/rodforce/smoke.py
+# The exact search's kernels compiled once, as the user that runs them (about a minute).
+RUN mkdir -p /var/cache/rodforce/numba && chown -R 10001:10001 /var/cache/rodforce \
+ && su -s /bin/sh -c "python -c 'from rodforce.solver import search; search.warm_up()'" rodforce
 # Build-time smoke test: one frame with every solver the service lists must be answered
 # by that solver (fails the build otherwise), as the unprivileged user that runs it.
 RUN cd /opt/rodforce && su -s /bin/sh -c "python smoke.py examples/frame_unknown.json" rodforce

@@ -22,6 +22,10 @@ services:
     read_only: true
     tmpfs:
       - /tmp:size=64m,mode=1777
+    volumes:
+      # The search's compiled kernels (built into the image there): numba needs the folder
+      # writable to load them; a new named volume starts as the image's copy.
+      - numba-cache:/var/cache/rodforce
     security_opt:
       - no-new-privileges:true
     cap_drop:
@@ -94,3 +98,6 @@ services:
         limits:
           cpus: "${DASK_PROCESSES:-2}"
           memory: 4g
+
+volumes:
+  numba-cache:
