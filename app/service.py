@@ -341,8 +341,13 @@ class Service:
         """
         t0 = time.perf_counter()
         started = None
-        if self.settings.worker_kind == "processes":
-                # The processes warm (in parallel) while this one does.
+        if self.settings.worker_kind == "processes" and self.worker is None:
+            # A Service built without app.main (which gives it the process side): say
+            # so rather than fail; every solve then runs on threads.
+            self.log.warning("worker processes asked for, but this service has no process "
+                             "side (app.main gives it); solving on threads")
+        elif self.settings.worker_kind == "processes":
+            # The processes warm (in parallel) while this one does.
             spec = self.worker.process_spec(self.settings, self.example)
             started = threading.Thread(target=self._start_processes, args=(spec,),
                                        name="rodforce-workers", daemon=True)

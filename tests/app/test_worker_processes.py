@@ -256,3 +256,20 @@ def test_a_killed_worker_process_is_replaced_and_the_service_goes_on(procs, know
     pids = {p["pid"] for p in procs_now}
     assert len(pids) == 2 and not pids & {idle, busy} and all(map(_alive, pids))
     assert c.get("/readyz").status_code == 200
+
+
+def test_a_service_without_its_process_side_solves_on_threads(caplog):
+    """A Service built without app.main (which gives it ``svc.worker``) and asked for
+    processes warns and stays on threads instead of failing to start."""
+    import logging
+
+    from rodforce.app.service import Service
+
+    svc = Service(Settings(workers=1, worker_kind="processes"), logging.getLogger("test"))
+    try:
+        with caplog.at_level(logging.WARNING, logger="test"):
+            svc.warm_up()
+        assert svc.ready.is_set() and not svc.pool.has_processes and not svc.in_processes
+        assert "no process side" in caplog.text
+    finally:
+        svc.pool.shutdown()
