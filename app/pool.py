@@ -39,6 +39,7 @@ state.
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import multiprocessing
 import os
@@ -52,6 +53,7 @@ from concurrent.futures import Future, InvalidStateError, ProcessPoolExecutor, T
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from multiprocessing import spawn as _spawn
+from pathlib import Path
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -76,6 +78,7 @@ def _without_chdir(name: str) -> dict:
 
 _spawn.get_preparation_data = _without_chdir
 RETRY_MAX_S = 30.0  # longest wait between attempts to start a replacement process
+STOP_WAIT_S = 5.0  # longest shutdown() waits for the worker processes to end
 
 
 class QueueFull(Exception):
@@ -160,6 +163,29 @@ class _Process:
     def pid(self) -> int | None:
         return self.info.get("pid")
 
+    def alive(self) -> bool:
+        """False once the process has ended, a zombie its executor has not reaped yet
+        included (the executor notices a death only a moment later: a job given to it
+        meanwhile would be lost with the process, though it never ran)."""
+        pid = self.pid
+        if pid is None:
+            return True
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_bytes()
+        except FileNotFoundError:
+            if os.path.isdir("/proc/self"):
+                return False
+            try:  # no /proc (not Linux): only whether the pid exists
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return False
+            except PermissionError:
+                pass
+            return True
+        except OSError:
+            return True
+        return stat.rsplit(b")", 1)[-1].split()[:1] != [b"Z"]
+
 
 @dataclass(eq=False)
 class _Seat:
@@ -168,6 +194,11 @@ class _Seat:
     proc: _Process | None = None
     failures: int = 0  # consecutive failed starts of its process
     started: Future = field(default_factory=Future)  # first start: warm-up info or error
+
+
+def _stop_executors(procs: list[_Process]) -> None:
+    for proc in procs:
+        proc.executor.shutdown(wait=True, cancel_futures=True)
 
 
 def _settle(fut: Future, result: Any = None, exc: BaseException | None = None) -> None:
@@ -353,6 +384,8 @@ class SolverPool:
                 continue
             proc = seat.proc
             try:
+                if not proc.alive():
+                    raise BrokenProcessPool("the worker process has ended")
                 inner = proc.executor.submit(job.fn, *job.args)
             except (BrokenProcessPool, RuntimeError):
                 if self._closed:
@@ -526,8 +559,6 @@ class SolverPool:
             else:
                 job.future.cancel()
         self._threads.shutdown(wait=False, cancel_futures=True)
-        for proc in procs:
-            proc.executor.shutdown(wait=False, cancel_futures=True)
         for pid in busy:
             # Only busy ones: their process is alive (it has not answered), so the pid is
             # still theirs. An idle process exits on the executor's shutdown by itself.
@@ -536,3 +567,17 @@ class SolverPool:
                     os.kill(pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
+        # Wait (a little) for the executors to wind down and let their queues go: their
+        # semaphores are released when collected, and uvicorn ends a server stopped by a
+        # signal by raising it again, which skips the exit handlers; the semaphores would
+        # be left to multiprocessing's resource tracker, which says so in plain text on
+        # stderr ("leaked semaphore objects"). A process still warming up may outlast it.
+        if procs:
+            stopper = threading.Thread(target=_stop_executors, args=(procs,), daemon=True,
+                                       name="rodforce-pool-stop")
+            stopper.start()
+            stopper.join(STOP_WAIT_S)
+            for seat in self._seats:
+                seat.proc = None
+            del procs
+            gc.collect()

@@ -13,9 +13,12 @@ import dataclasses
 import json
 import os
 import signal
+import sys
 import threading
 import time
+import urllib.request
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -24,7 +27,7 @@ from fastapi.testclient import TestClient
 from rodforce.app import worker
 from rodforce.app.main import create_app
 from rodforce.app.settings import Settings
-from tests.helpers import EXAMPLES, wait_ready
+from tests.helpers import EXAMPLES, live_server, wait_ready
 
 pytestmark = pytest.mark.slow  # worker processes: seconds each to start
 
@@ -60,11 +63,12 @@ def _metric(client: TestClient, name: str) -> float:
 
 
 def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie (one whose parent has not reaped it yet)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
         return False
-    return True
+    return state != "Z"
 
 
 @pytest.fixture(scope="module")
@@ -273,3 +277,25 @@ def test_a_service_without_its_process_side_solves_on_threads(caplog):
         assert "no process side" in caplog.text
     finally:
         svc.pool.shutdown()
+
+
+def test_sigterm_stops_the_worker_processes_and_the_log_stays_json(tmp_path):
+    """``rodforce serve`` stopped by SIGTERM (as a container is): its worker processes end
+    with it, and every line on stderr is JSON (multiprocessing says nothing of its own)."""
+    env = {**os.environ, "RODFORCE_WORKERS": "2", "RODFORCE_WORKER_KIND": "processes",
+           "RODFORCE_EXAMPLE_FILE": str(EXAMPLES / "frame_known.json")}
+    serve = str(Path(sys.executable).parent / "rodforce")
+    with live_server(lambda port: [serve, "serve", "--port", str(port)], env, tmp_path,
+                     tmp_path) as srv:
+        with urllib.request.urlopen(f"{srv.base}/readyz", timeout=10) as r:
+            pids = [p["pid"] for p in json.loads(r.read())["processes"]]
+        assert len(pids) == 2 and all(map(_alive, pids))
+        srv.proc.terminate()
+        srv.proc.wait(30)
+    for pid in pids:
+        _until(lambda pid=pid: not _alive(pid), 15, f"worker process {pid} to end")
+    text = (tmp_path / "stderr").read_text()
+    assert "Application shutdown complete." in text
+    for line in text.splitlines():
+        if line.strip():
+            json.loads(line)  # a plain-text line (a warning, a traceback) fails here
