@@ -40,8 +40,9 @@ def sparse_columns(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit()
-def _lu_solve(A, b, x) -> bool:  # pragma: no cover - compiled
-    """x = A⁻¹ b by Gaussian elimination with partial pivoting (A, b overwritten)."""
+def lu_solve(A, b, x) -> bool:  # pragma: no cover - compiled
+    """x = A⁻¹ b by Gaussian elimination with partial pivoting (A, b overwritten); False
+    when A is singular. Shared with :mod:`rodforce.solver.search.dual_jit`."""
     n = A.shape[0]
     for c in range(n):
         p = c
@@ -105,7 +106,7 @@ def best_faces(Hl, gl, rows, coefs, padded, codes, sgn, K, d, mu,
                                 v += coefs[c, a, p] * H[r, t] * coefs[c, b, q]
                     Hf[a, b] = v
                 Hf[a, a] += ridge + (1.0 if padded[c, a] else 0.0)
-            if not _lu_solve(Hf, gf, sol):
+            if not lu_solve(Hf, gf, sol):
                 continue
             uf[:] = 0.0
             for a in range(P):

@@ -33,6 +33,7 @@ from functools import lru_cache
 import numpy as np
 
 from rodforce.solver.fit.batch_qp import _FREE, _face_template
+from rodforce.solver.fit.faces_jit import lu_solve
 from rodforce.solver.jit import njit
 
 
@@ -75,35 +76,6 @@ def _solve_chol(L, b, x) -> None:
         for k in range(i + 1, n):
             v -= L[k, i] * x[k]
         x[i] = v / L[i, i]
-
-
-@njit()
-def _gauss_solve(A, b, x) -> bool:
-    """x = A⁻¹ b by Gaussian elimination with partial pivoting (A, b overwritten);
-    False when A is singular."""
-    n = A.shape[0]
-    for c in range(n):
-        p = c
-        for r in range(c + 1, n):
-            if abs(A[r, c]) > abs(A[p, c]):
-                p = r
-        if A[p, c] == 0.0:
-            return False
-        if p != c:
-            for k in range(n):
-                A[c, k], A[p, k] = A[p, k], A[c, k]
-            b[c], b[p] = b[p], b[c]
-        for r in range(c + 1, n):
-            f = A[r, c] / A[c, c]
-            for k in range(c, n):
-                A[r, k] -= f * A[c, k]
-            b[r] -= f * b[c]
-    for i in range(n - 1, -1, -1):
-        v = b[i]
-        for k in range(i + 1, n):
-            v -= A[i, k] * x[k]
-        x[i] = v / A[i, i]
-    return True
 
 
 @njit()
@@ -170,7 +142,7 @@ def _newton(H, g, Wd, rho, tol, steps):  # pragma: no cover - compiled
         for k in range(K):
             A[k, k] -= 1e-12 * scale
             rhs[k] = grad[k] if free[k] else 0.0
-        if not _gauss_solve(A, rhs, step):
+        if not lu_solve(A, rhs, step):
             break
         t, improved = 1.0, False
         for _b in range(6):
@@ -209,7 +181,7 @@ def _hull(Hb, g, sel, codes, sgn, d, Hf, gf, sol, uf) -> float:
                 rb = sel[c, b]
                 Hf[a, b] = Hb[ra, rb] if (ra >= 0 and rb >= 0) else 0.0
             Hf[a, a] += ridge + (1.0 if ra < 0 else 0.0)
-        if not _gauss_solve(Hf, gf, sol):
+        if not lu_solve(Hf, gf, sol):
             continue
         big = 0.0
         uf[:] = 0.0
