@@ -15,10 +15,12 @@ $(BIN)/python:
 # What the service needs (every solver it lists), and everything for the tests.
 $(VENV)/.installed-service: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[service,solvers,scip]"
+	$(BIN)/rodforce compile
 	touch $@
 
 $(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/rodforce compile
 	touch $@ $(VENV)/.installed-service
 
 install: $(VENV)/.installed-dev

@@ -198,6 +198,22 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compile(args: argparse.Namespace) -> int:
+    import time
+
+    from rodforce.solver import jit, search
+
+    t0 = time.perf_counter()
+    search.warm_up()
+    took_s = time.perf_counter() - t0
+    if not jit.CACHED:
+        print("compile: numba finds no writable cache folder here (set NUMBA_CACHE_DIR); "
+              "the search takes its numpy paths (the same answers, slower)", file=sys.stderr)
+        return 1
+    print(f"compile: the search kernels are in numba's cache ({took_s:.1f} s)", file=sys.stderr)
+    return 0
+
+
 def cmd_reanalyze(args: argparse.Namespace) -> int:
     _extra("rodforce.app.sequences", "service")
     _extra("distributed", "reanalyze")
@@ -280,6 +296,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--redo", action="store_true", help="solve finished recordings again")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_reanalyze)
+    p = sub.add_parser(
+        "compile", help="compile the exact search's kernels into numba's cache",
+        description="Compile (or load) the exact search's numba kernels once, so that no "
+        "process pays for it at start: about a minute the first time on a machine, a few "
+        "seconds after. `make run`, `make test` and the Docker build call it. Exit status "
+        "1 where numba has no writable cache folder (NUMBA_CACHE_DIR).")
+    p.set_defaults(func=cmd_compile)
     p = sub.add_parser("serve", help="start the HTTP service")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)

@@ -63,7 +63,7 @@ COPY --chown=root:root examples/frame_known.json examples/frame_unknown.json \
 COPY --chown=root:root docker/smoke.py /opt/rodforce/smoke.py
 # The exact search's kernels compiled once, as the user that runs them (about a minute).
 RUN mkdir -p /var/cache/rodforce/numba && chown -R 10001:10001 /var/cache/rodforce \
- && su -s /bin/sh -c "python -c 'from rodforce.solver import search; search.warm_up()'" rodforce
+ && su -s /bin/sh -c "rodforce compile" rodforce
 # Build-time smoke test: one frame with every solver the service lists must be answered
 # by that solver (fails the build otherwise), as the unprivileged user that runs it.
 RUN cd /opt/rodforce && su -s /bin/sh -c "python smoke.py examples/frame_unknown.json" rodforce

@@ -20,6 +20,15 @@ if os.environ.get("HYPOTHESIS_PROFILE"):
     settings.load_profile(os.environ["HYPOTHESIS_PROFILE"])
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _compiled() -> None:
+    """The search kernels compiled (or loaded from numba's cache) before any app starts:
+    a first compile takes about a minute, longer than an app's readiness wait."""
+    from rodforce.solver import search
+
+    search.warm_up()
+
+
 @functools.cache
 def cached_cases(seed: int, count: int, family: str, n_forces: int | None = None) -> tuple:
     from rodforce.solver.evaluation.synthetic import make_cases
