@@ -13,8 +13,9 @@ Order inside one request, and why:
 3. the body limit: ``Content-Length`` above it is refused unread, and a body without
    one (chunked) is counted while it streams in and refused as soon as it passes the
    limit. The accepted body is then replayed to the app;
-3b. admission: a POST that needs a solver slot while every slot is taken gets its 503
-   here, before the app parses and validates the body;
+3b. admission: a POST that needs a solver slot while every slot is taken waits here for
+   one (up to ``RODFORCE_ADMISSION_WAIT_MS``, :mod:`rodforce.app.admission`) and gets
+   its 503 when none frees, before the app parses and validates the body;
 4. the app; an exception escaping it becomes a JSON 500 (never a traceback);
 5. metrics by route template and one JSON log line.
 """
@@ -111,13 +112,21 @@ class ServiceMiddleware:
             if receive is None:
                 return
         what = SOLVE_PATHS.get(scope.get("path", ""))
-        if what is not None and scope.get("method") == "POST" and self.svc.pool.full:
+        if what is None or scope.get("method") != "POST":
+            await self.app(scope, receive, send)
+            return
+        pool, admission = self.svc.pool, self.svc.admission
+        full = lambda: pool.full  # noqa: E731
+        if pool.full and not await admission.admit(full):
             # Turned away before the body is parsed and validated: under overload the
             # event loop would otherwise spend its time - and the GIL the solver threads
             # need - on frames it then refuses (load test: 41.5 instead of 52.8 frames/s).
             await _reply(send, self.svc.busy(what), rid)
             return
-        await self.app(scope, receive, send)
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            admission.wake_if_free(full)
 
     def _unauthorized(self, scope, headers) -> ApiError | None:
         """The 401 for a missing or wrong API key (None: the key is fine or not needed).

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from prometheus_client import Counter
 
 from rodforce.app import errors
+from rodforce.app.admission import Waiters
 from rodforce.app.errors import ApiError
 from rodforce.app.metrics import Metrics
 from rodforce.app.pool import PoolClosed, QueueFull, SolverPool, WorkerLost, WorkerStartFailed
@@ -81,8 +82,9 @@ class Service:
             "rodforce_worker_restarts_total",
             "Worker processes that died (killed, out of memory) and were replaced",
             registry=self.metrics.registry)
+        self.admission = Waiters(settings.admission_wait_ms / 1e3, settings.admission_waiters)
         self.pool = SolverPool(settings.workers, settings.queue_capacity,
-                               on_change=self.metrics.pool_changed, log=log,
+                               on_change=self._pool_changed, log=log,
                                on_restart=lambda seat: self.worker_restarts.inc())
         self.processes: list[dict] = []  # the worker processes' warm-up infos, once ready
         self.waiting_for = "solvers"  # what readiness waits for (None once ready)
@@ -99,6 +101,12 @@ class Service:
         self.worker = None
 
     # ------------------------------------------------------------ admission
+
+    def _pool_changed(self, running: int, queued: int) -> None:
+        """The pool's counts changed (under its lock, on any thread)."""
+        self.metrics.pool_changed(running, queued)
+        if running + queued < self.settings.workers + self.settings.queue_capacity:
+            self.admission.freed()
 
     def busy(self, what: str) -> ApiError:
         self.metrics.rejections.labels("queue_full").inc()

@@ -23,6 +23,9 @@ RODFORCE_WORKER_KIND               processes               ``processes``: estima
                                                            on a thread of the one process (see
                                                            below; ``Settings()`` in code: threads)
 RODFORCE_QUEUE_SIZE                2 x workers             solves waiting for a worker (503 above)
+RODFORCE_ADMISSION_WAIT_MS         250                     a solve finding every slot taken waits
+                                                           this long for one before its 503
+                                                           (0: at once; app.admission)
 RODFORCE_MAX_TIME_LIMIT_MS         5000                    cap (and default) of ``time_limit_ms``
 RODFORCE_RETRY_AFTER_S             1                       ``Retry-After`` sent with a 503
 RODFORCE_LOG_LEVEL                 info                    debug, info, warning, error
@@ -122,6 +125,7 @@ class Settings:
     # Threads unless asked for (see the module docstring); from_env defaults to processes.
     worker_kind: str = "threads"
     queue_size: int | None = None  # None: 2 x workers
+    admission_wait_ms: float = 250.0
     max_time_limit_ms: float = 5000.0
     retry_after_s: int = 1
     log_level: str = "info"
@@ -143,6 +147,8 @@ class Settings:
                 raise bad(name, "must be >= 1")
         if self.queue_size is not None and self.queue_size < 0:
             raise bad("queue_size", "must be >= 0")
+        if not self.admission_wait_ms >= 0:
+            raise bad("admission_wait_ms", "must be >= 0")
         if not self.max_time_limit_ms > 0:
             raise bad("max_time_limit_ms", "must be > 0")
         if self.retry_after_s < 0:
@@ -184,6 +190,12 @@ class Settings:
         """Solves allowed to wait for a worker."""
         return 2 * self.workers if self.queue_size is None else self.queue_size
 
+    @property
+    def admission_waiters(self) -> int:
+        """Solve requests allowed to wait for a slot at once (app.admission): four per
+        slot, so the bodies they hold stay a bounded multiple of the queue's."""
+        return 4 * (self.workers + self.queue_capacity)
+
     @classmethod
     def from_env(cls, env: Mapping[str, str] | None = None, **overrides) -> Settings:
         """Settings from ``RODFORCE_*`` variables of ``env`` (default ``os.environ``).
@@ -218,7 +230,7 @@ class Settings:
                      "workers", "queue_size", "retry_after_s", "stream_max_message_bytes",
                      "stream_max_frames", "max_streams"):
             num(name, int)
-        for name in ("max_body_mb", "max_time_limit_ms", "stream_idle_s"):
+        for name in ("max_body_mb", "admission_wait_ms", "max_time_limit_ms", "stream_idle_s"):
             num(name, float)
         if (v := env.get(PREFIX + "API_KEY")) is not None:
             kw["api_key"] = v  # not stripped: the key is compared byte for byte

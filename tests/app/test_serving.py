@@ -122,7 +122,9 @@ def test_full_queue_gives_503_with_retry_after(known):
 
 
 def test_concurrent_requests_beyond_capacity_get_503(known):
-    with running_app(workers=1, queue_size=1) as c:
+    # No admission wait: the two beyond the slots are refused at once, whatever the timing
+    # (tests/app/test_admission.py has the wait).
+    with running_app(workers=1, queue_size=1, admission_wait_ms=0) as c:
         svc = c.app.state.service
         real = svc.estimate_fn
 
