@@ -198,6 +198,7 @@ async def readyz(request: Request):
 
     return {"status": "ready", "methods": sorted(METHODS), "warmup_ms": svc.warmup_ms,
             "workers": svc.pool.workers, "queue_size": svc.pool.queue_size,
+            "admission_wait_ms": svc.settings.admission_wait_ms,
             "worker_kind": svc.settings.worker_kind,
             "processes": svc.pool.processes() if svc.pool.has_processes else []}
 

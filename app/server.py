@@ -55,7 +55,8 @@ def serve(host: str = "127.0.0.1", port: int = 8000, workers: int | None = None)
     ----------
     host, port : where to listen.
     workers : int, optional
-        Solver worker threads; default ``RODFORCE_WORKERS`` or the number of cores.
+        Solver workers; default ``RODFORCE_WORKERS`` or the number of cores. Each is a
+        worker process unless ``RODFORCE_WORKER_KIND=threads``.
     """
     import logging.config
 

@@ -28,9 +28,10 @@ main process (HTTP, JSON, validation, hand-over), in the workers (the solve) and
 clients says where the time goes.
 
 ``--retry-storm``: 16 clients that retry every 503 at once (no backoff) against the
-default queue (2 x workers), versus the same clients with a queue long enough that no
-503 is sent (interleaved too): the solvers' frames/s lost to the storm (target at most
-``STORM_LOSS``).
+default queue (2 x workers) and admission wait (``RODFORCE_ADMISSION_WAIT_MS``), the same
+without the wait (every 503 at once), and the same clients with a queue long enough that
+no 503 is sent (all three interleaved): the solvers' frames/s lost to the storm (target
+at most ``STORM_LOSS``, with the defaults).
 
 Usage::
 
@@ -338,10 +339,13 @@ def run(srv: Server, bodies, mix, frames: int, clients: int, timeout: float,
                metrics.decode(), srv.proc.poll() is None)
 
 
-def serve(workers: int | None, kind: str, queue: int | None = None) -> Server:
+def serve(workers: int | None, kind: str, queue: int | None = None,
+          admission_wait_ms: float | None = None) -> Server:
     env = {"RODFORCE_WORKER_KIND": kind}
     if queue is not None:
         env["RODFORCE_QUEUE_SIZE"] = str(queue)
+    if admission_wait_ms is not None:
+        env["RODFORCE_ADMISSION_WAIT_MS"] = f"{admission_wait_ms:g}"
     return Server(workers=workers, env=env, ready_timeout_s=300.0)
 
 
@@ -747,10 +751,15 @@ def handover_ms(jobs: int = 1000) -> float:
 def storm(workers: int | None, mixes: list[str], frames: int, timeout: float,
           n_rounds: int, bodies) -> bool:
     """Clients that retry each 503 at once, against the default queue and a long one."""
-    setups = {"long": STORM_CLIENTS, "default": None}
+    # (queue, admission wait): a queue with room for every client (no 503: the calm
+    # reference), the defaults, and the defaults without the admission wait (every 503
+    # at once, as before app.admission).
+    setups = {"long": (STORM_CLIENTS, None), "default": (None, None),
+              "default, no wait": (None, 0.0)}
     with contextlib.ExitStack() as stack:
-        servers = {k: stack.enter_context(serve(workers, "processes", queue=q))
-                   for k, q in setups.items()}
+        servers = {k: stack.enter_context(serve(workers, "processes", queue=q,
+                                                admission_wait_ms=w))
+                   for k, (q, w) in setups.items()}
         ready = {k: json.loads(request(srv.connect(), "GET", "/readyz")[1])
                  for k, srv in servers.items()}
         totals, memory = rounds(servers, mixes, frames, STORM_CLIENTS, timeout, 0.0,
@@ -759,9 +768,10 @@ def storm(workers: int | None, mixes: list[str], frames: int, timeout: float,
     print(f"## Retry storm ({STORM_CLIENTS} clients retrying every 503 at once, no backoff; "
           f"{frames} frames a setup and mix, in {n_rounds} interleaved rounds)")
     print()
-    print("| mix | queue | frames/s (200) | 503 | 503/s | 200 p50 / p95 ms | main CPU ms/frame "
-          "| workers CPU ms/frame | clients CPU ms/frame | frames/s lost |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| mix | setup | queue | admission wait ms | frames/s (200) | 503 | 503/s "
+          "| 200 p50 / p95 ms | main CPU ms/frame | workers CPU ms/frame "
+          "| clients CPU ms/frame | frames/s lost |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for mix in mixes:
         calm = totals["long", mix].fps
         for key in setups:
@@ -770,24 +780,31 @@ def storm(workers: int | None, mixes: list[str], frames: int, timeout: float,
             lost = 1 - t.fps / calm
             if key == "default":
                 ok &= lost <= STORM_LOSS
-            ok &= t.others == 0 and t.alive and (key == "default" or t.n503 == 0)
-            print(f"| {mix} | {ready[key]['queue_size']} ({ready[key]['workers']} workers) | "
+            ok &= t.others == 0 and t.alive and (key != "long" or t.n503 == 0)
+            r = ready[key]
+            print(f"| {mix} | {key} | {r['queue_size']} ({r['workers']} workers) | "
+                  f"{r.get('admission_wait_ms', '?')} | "
                   f"{t.fps:.1f} | {t.n503} | {t.n503 / t.wall:.0f} | {p[0]:.1f} / {p[1]:.1f} "
-                  f"| {t.cpu()} | {f'{lost:.1%}' if key == 'default' else ''} |")
+                  f"| {t.cpu()} | {f'{lost:.1%}' if key != 'long' else ''} |")
     print()
     print(f"Target: the storm costs at most {STORM_LOSS:.0%} of the frames/s of the long "
           f"queue. Result: {'met' if ok else 'MISSED'}. Memory: "
           + "; ".join(f"{k} queue {flat(m)[1]}" for k, m in memory.items()) + ".")
     print()
-    app_ms = asgi_ms(bodies[mixes[0]][0], 503, {"workers": 1, "queue_size": 0}, hold=True)
-    for mix in mixes:
-        calm, hit = totals["long", mix], totals["default", mix]
-        n503 = max(hit.n503, 1)
+    app_ms = asgi_ms(bodies[mixes[0]][0], 503, {"workers": 1, "queue_size": 0,
+                                                "admission_wait_ms": 0.0}, hold=True)
+    for mix, key in ((m, k) for m in mixes for k in setups if k != "long"):
+        calm, hit = totals["long", mix], totals[key, mix]
+        if hit.n503 < 100:  # the difference of two noisy CPU totals, over a handful
+            print(f"- `{mix}`, {key}: {hit.n503} 503s, too few to measure what each costs.")
+            continue
+        n503 = hit.n503
         main = (hit.cpu_main / max(hit.ok, 1) - calm.cpu_main / max(calm.ok, 1)) * hit.ok
         here = (hit.cpu_here / max(hit.ok, 1) - calm.cpu_here / max(calm.ok, 1)) * hit.ok
-        print(f"- `{mix}`: each 503 cost the server's main process {main / n503 * 1e3:.2f} ms "
-              f"of CPU and the clients {here / n503 * 1e3:.2f} ms (the extra CPU per frame "
-              f"over the long queue's, per 503), at {hit.n503 / hit.wall:.0f} 503/s: "
+        print(f"- `{mix}`, {key}: each 503 cost the server's main process "
+              f"{main / n503 * 1e3:.2f} ms of CPU and the clients {here / n503 * 1e3:.2f} "
+              f"ms (the extra CPU per frame over the long queue's, per 503), at "
+              f"{hit.n503 / hit.wall:.0f} 503/s: "
               f"{main / hit.wall:.2f} and {here / hit.wall:.2f} of a core taken from the "
               "workers.")
     print(f"- of a 503's main-process time, the app itself (middleware, reply, metrics, "
