@@ -51,6 +51,11 @@ SEED_POOL = 256
 pick the seeds of the incumbent."""
 PER_FORCE_MIN = 256
 """Open supports from which per-force multipliers are worth their Newton steps."""
+DUAL_PROBE = 4096
+"""Open supports the common-multiplier bound is tried on before the rest."""
+COMMON_KEPT_MAX = 0.5
+"""Share of the probe the common-multiplier bound may leave open before the remaining
+supports skip it for the per-force bound (which contains it)."""
 
 
 @dataclass
@@ -168,9 +173,15 @@ def enumerate_bounds(
 def search_size(
     gs: GridSystem, K: int, cs: ConstraintSet, bounds: tuple[Enumeration, np.ndarray],
     deadline: float | None = None, cutoff: float = np.inf,
+    smaller: np.ndarray | None = None,
 ) -> SizeOutcome | None:
     """Best constrained support of K forces on ``gs`` with its certificate, from the
     bounds of :func:`enumerate_bounds`; None when no support of this size is feasible.
+
+    ``smaller``: the best support of a smaller size (grid indices), if known. The
+    supports that contain it are seeds too: one of them is at least as good as it (the
+    added forces may be zero), where the bound-ordered seeds of a known anchor's triples
+    can be worse than the best pair, so that the incumbent prunes little.
 
     ``cutoff`` (mm²): supports whose residual is not below it do not matter to the
     caller (the count rule would not pick them), so they are pruned as if the incumbent
@@ -192,7 +203,7 @@ def search_size(
     solver = _Batch(gs)
     best = _Incumbent()
     lb = en.rss.copy()
-    seed = _seeds(gs, en, lb, bounds)
+    seed = _seeds(gs, en, lb, bounds, smaller)
     best.update(seed, solver.solve(en.supports[seed], cs, np.inf, margin), gs.yy)
 
     def threshold() -> float:
@@ -225,8 +236,19 @@ def search_size(
         # Per support: the best common Lagrange multiplier on a grid, then, where many
         # stay open, one per force (a known anchor leaves most open under a common one:
         # 110 000 exact solves → 22 on a 2D frame; for a few, solving them exactly is
-        # cheaper than the Newton steps, ~5 ms a batch).
-        pool = tighten(pool, dual)
+        # cheaper than the Newton steps, ~5 ms a batch). The per-force bound starts from
+        # the best common multiplier, so it is never lower: where the common one alone
+        # prunes little of a first batch (a known anchor's triples in 3D: 2 % of 44 000,
+        # 0.8 s of a 3 s frame), the rest go to the per-force bound at once.
+        head = pool[:DUAL_PROBE]
+        kept = tighten(head, dual)
+        per_force_now = (len(pool) > DUAL_PROBE
+                         and len(kept) > COMMON_KEPT_MAX * len(head))
+        if complete and not per_force_now:
+            kept = np.concatenate([kept, tighten(pool[DUAL_PROBE:], dual)])
+        elif complete:
+            kept = np.concatenate([kept, pool[DUAL_PROBE:]])
+        pool = kept
         if complete and len(pool) > PER_FORCE_MIN:
             pool = tighten(pool, lambda idx: dual(idx, per_force=True))
     pool = pool[np.argsort(lb[pool], kind="stable")]
@@ -255,10 +277,26 @@ def search_size(
                        complete, best.exact, excluded=best.rss >= cutoff)
 
 
-def _seeds(gs: GridSystem, en: Enumeration, lb: np.ndarray, bounds: SizeBounds
-           ) -> np.ndarray:
+def _seeds(gs: GridSystem, en: Enumeration, lb: np.ndarray, bounds: SizeBounds,
+           smaller: np.ndarray | None = None) -> np.ndarray:
     """Up to 16 supports to solve first: the best achieved upper bounds, among all
-    supports (``bounds.ub``) or among the :data:`SEED_POOL` lowest lower bounds."""
+    supports (``bounds.ub``) or among the :data:`SEED_POOL` lowest lower bounds; and
+    up to 16 more, the supports containing ``smaller`` with the lowest lower bounds."""
+    seed = _bound_seeds(gs, en, lb, bounds)
+    if smaller is None or len(smaller) == 0 or len(smaller) >= en.supports.shape[1]:
+        return seed
+    contains = np.ones(len(lb), bool)
+    for i in np.asarray(smaller, int):
+        contains &= (en.supports == i).any(axis=1)
+    contains[seed] = False
+    ext = np.flatnonzero(contains & np.isfinite(lb))
+    if len(ext) > 16:
+        ext = ext[np.argpartition(lb[ext], 15)[:16]]
+    return np.concatenate([seed, ext])
+
+
+def _bound_seeds(gs: GridSystem, en: Enumeration, lb: np.ndarray, bounds: SizeBounds
+                 ) -> np.ndarray:
     # −inf marks a value too ill-conditioned to trust: no information.
     fin = np.flatnonzero(np.isfinite(lb))
     if bounds.ub is not None and np.any(np.isfinite(bounds.ub)):
