@@ -178,7 +178,8 @@ def _search_exact(gs, cs, sizes, deadline, sigma_mm, model, tau) -> tuple[dict, 
         for K in group:
             smaller = max((k for k in outcomes if 0 < k < K), default=None)
             out = search_size(gs, K, cs, bounds[K], deadline, cutoff(K),
-                              None if smaller is None else outcomes[smaller].support)
+                              None if smaller is None else (outcomes[smaller].support,
+                                                            outcomes[smaller].rss))
             if out is not None:
                 outcomes[K] = out
             elif not bounds[K].en.complete:

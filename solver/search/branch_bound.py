@@ -173,15 +173,16 @@ def enumerate_bounds(
 def search_size(
     gs: GridSystem, K: int, cs: ConstraintSet, bounds: tuple[Enumeration, np.ndarray],
     deadline: float | None = None, cutoff: float = np.inf,
-    smaller: np.ndarray | None = None,
+    smaller: tuple[np.ndarray, float] | None = None,
 ) -> SizeOutcome | None:
     """Best constrained support of K forces on ``gs`` with its certificate, from the
     bounds of :func:`enumerate_bounds`; None when no support of this size is feasible.
 
-    ``smaller``: the best support of a smaller size (grid indices), if known. The
-    supports that contain it are seeds too: one of them is at least as good as it (the
-    added forces may be zero), where the bound-ordered seeds of a known anchor's triples
-    can be worse than the best pair, so that the incumbent prunes little.
+    ``smaller``: the best support of a smaller size (grid indices) and its residual
+    (mm²), if known. One of the supports that contain it is at least as good (the added
+    forces may be zero); when the bound-ordered seeds are worse than that (a known
+    anchor's triples: 19.4 against a pair's 17.3 mm² on a 3D frame, and then the
+    incumbent prunes 2 % of 44 000 supports), those supports are seeded too.
 
     ``cutoff`` (mm²): supports whose residual is not below it do not matter to the
     caller (the count rule would not pick them), so they are pruned as if the incumbent
@@ -203,8 +204,12 @@ def search_size(
     solver = _Batch(gs)
     best = _Incumbent()
     lb = en.rss.copy()
-    seed = _seeds(gs, en, lb, bounds, smaller)
+    seed = _seeds(gs, en, lb, bounds)
     best.update(seed, solver.solve(en.supports[seed], cs, np.inf, margin), gs.yy)
+    if smaller is not None and best.rss > smaller[1] + margin:
+        more = _containing(en, lb, smaller[0], seed)
+        best.update(more, solver.solve(en.supports[more], cs, best.rss, margin), gs.yy)
+        seed = np.concatenate([seed, more])
 
     def threshold() -> float:
         return min(best.rss, cutoff) + margin
@@ -277,26 +282,23 @@ def search_size(
                        complete, best.exact, excluded=best.rss >= cutoff)
 
 
-def _seeds(gs: GridSystem, en: Enumeration, lb: np.ndarray, bounds: SizeBounds,
-           smaller: np.ndarray | None = None) -> np.ndarray:
-    """Up to 16 supports to solve first: the best achieved upper bounds, among all
-    supports (``bounds.ub``) or among the :data:`SEED_POOL` lowest lower bounds; and
-    up to 16 more, the supports containing ``smaller`` with the lowest lower bounds."""
-    seed = _bound_seeds(gs, en, lb, bounds)
-    if smaller is None or len(smaller) == 0 or len(smaller) >= en.supports.shape[1]:
-        return seed
-    contains = np.ones(len(lb), bool)
-    for i in np.asarray(smaller, int):
+def _containing(en: Enumeration, lb: np.ndarray, smaller: np.ndarray, done: np.ndarray
+                ) -> np.ndarray:
+    """Up to 16 supports that contain every index of ``smaller``, the lowest lower bounds
+    first, other than ``done``."""
+    smaller = np.asarray(smaller, int)
+    if len(smaller) == 0 or len(smaller) >= en.supports.shape[1]:
+        return np.zeros(0, int)
+    contains = np.isfinite(lb)
+    for i in smaller:
         contains &= (en.supports == i).any(axis=1)
-    contains[seed] = False
-    ext = np.flatnonzero(contains & np.isfinite(lb))
-    if len(ext) > 16:
-        ext = ext[np.argpartition(lb[ext], 15)[:16]]
-    return np.concatenate([seed, ext])
+    contains[done] = False
+    idx = np.flatnonzero(contains)
+    return idx if len(idx) <= 16 else idx[np.argpartition(lb[idx], 15)[:16]]
 
 
-def _bound_seeds(gs: GridSystem, en: Enumeration, lb: np.ndarray, bounds: SizeBounds
-                 ) -> np.ndarray:
+def _seeds(gs: GridSystem, en: Enumeration, lb: np.ndarray, bounds: SizeBounds
+           ) -> np.ndarray:
     # −inf marks a value too ill-conditioned to trust: no information.
     fin = np.flatnonzero(np.isfinite(lb))
     if bounds.ub is not None and np.any(np.isfinite(bounds.ub)):
