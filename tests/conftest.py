@@ -29,6 +29,24 @@ def _compiled() -> None:
     search.warm_up()
 
 
+@pytest.fixture
+def other_fits(monkeypatch):
+    """``[n]``: the fits of the other point order made so far (the point-order check's
+    ``input_checks.estimate_known`` makes only those: the given order's fit is the
+    method's own)."""
+    from rodforce.solver.methods import input_checks
+
+    count = [0]
+    real = input_checks.estimate_known
+
+    def counting(*args, **kwargs):
+        count[0] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(input_checks, "estimate_known", counting)
+    return count
+
+
 @functools.cache
 def cached_cases(seed: int, count: int, family: str, n_forces: int | None = None) -> tuple:
     from rodforce.solver.evaluation.synthetic import make_cases

@@ -68,6 +68,20 @@ def lu_solve(A, b, x) -> bool:  # pragma: no cover - compiled
     return True
 
 
+@njit(inline="always")
+def quadratic_value(H, g, u) -> float:  # pragma: no cover - compiled
+    """½ uᵀ H u − gᵀ u over the first len(u) entries. Shared with
+    :mod:`rodforce.solver.search.dual_jit`."""
+    P = len(u)
+    val = 0.0
+    for i in range(P):
+        v = 0.0
+        for j in range(P):
+            v += H[i, j] * u[j]
+        val += u[i] * (0.5 * v - g[i])
+    return val
+
+
 @njit()
 def best_faces(Hl, gl, rows, coefs, padded, codes, sgn, K, d, mu,
                wedge):  # pragma: no cover - compiled
@@ -133,12 +147,7 @@ def best_faces(Hl, gl, rows, coefs, padded, codes, sgn, K, d, mu,
                         ok = False
             if not ok:
                 continue
-            val = 0.0
-            for i in range(P):
-                v = 0.0
-                for j in range(P):
-                    v += H[i, j] * uf[j]
-                val += uf[i] * (0.5 * v - g[i])
+            val = quadratic_value(H, g, uf)
             if val < best[s]:
                 best[s] = val
                 best_c[s] = c

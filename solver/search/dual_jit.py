@@ -33,7 +33,7 @@ from functools import lru_cache
 import numpy as np
 
 from rodforce.solver.fit.batch_qp import _FREE, _face_template
-from rodforce.solver.fit.faces_jit import lu_solve
+from rodforce.solver.fit.faces_jit import lu_solve, quadratic_value
 from rodforce.solver.jit import njit
 
 
@@ -196,12 +196,7 @@ def _hull(Hb, g, sel, codes, sgn, d, Hf, gf, sol, uf) -> float:
                 feasible = False
         if not feasible:
             continue
-        val = 0.0
-        for i in range(P):
-            v = 0.0
-            for j in range(P):
-                v += Hb[i, j] * uf[j]
-            val += uf[i] * (0.5 * v - g[i])
+        val = quadratic_value(Hb, g, uf)
         if val < best:
             best = val
     return best

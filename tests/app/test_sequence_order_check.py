@@ -14,8 +14,6 @@ import functools
 import numpy as np
 import pytest
 
-from rodforce.solver.methods import input_checks
-
 N_FRAMES = 6
 
 
@@ -33,19 +31,6 @@ def _request() -> dict:
 @pytest.fixture
 def body() -> dict:
     return copy.deepcopy(_request())
-
-
-@pytest.fixture
-def other_fits(monkeypatch):
-    count = [0]
-    real = input_checks.estimate_known
-
-    def counting(*args, **kwargs):
-        count[0] += 1
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(input_checks, "estimate_known", counting)
-    return count
 
 
 def _order_warned(frame: dict) -> bool:

@@ -15,7 +15,6 @@ import pytest
 
 import rodforce
 from rodforce.solver.evaluation.sequences import make_sequences
-from rodforce.solver.methods import input_checks
 from rodforce.solver.methods.input_checks import ORDER_MEMORY_FRAMES, OrderMemory
 
 N_FRAMES = 10
@@ -31,21 +30,6 @@ def stream():
     settings = dict(known_positions_mm=seq.frames[-1].true_s_mm.tolist(),
                     friction={"coefficient": 0.3, "sliding": seq.sliding}, method="known")
     return seq.ei_table, points, settings
-
-
-@pytest.fixture
-def other_fits(monkeypatch):
-    """Counts the fits of the other order (``input_checks.estimate_known`` makes only
-    those: the given order's fit is the method's own)."""
-    count = [0]
-    real = input_checks.estimate_known
-
-    def counting(*args, **kwargs):
-        count[0] += 1
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(input_checks, "estimate_known", counting)
-    return count
 
 
 def _order_warnings(result) -> list[str]:
