@@ -51,6 +51,10 @@ SEED_POOL = 256
 pick the seeds of the incumbent."""
 PER_FORCE_MIN = 256
 """Open supports from which per-force multipliers are worth their Newton steps."""
+PROBE_FROM = 1024
+"""Open supports after the refined bounds from which the :data:`PROBE` lowest are solved
+before the dual bounds."""
+PROBE = 32
 DUAL_PROBE = 4096
 """Open supports the common-multiplier bound is tried on before the rest."""
 COMMON_KEPT_MAX = 0.5
@@ -237,6 +241,16 @@ def search_size(
 
     for bs in bounds.refine:  # the other Lagrange multipliers, on the open supports
         pool = tighten(pool, lambda idx, bs=bs: support_values(bs, gs.yy, en.supports[idx]))
+    if complete and len(pool) > PROBE_FROM:
+        # The refined bounds rank the supports far better than the bulk one (a 2D
+        # known-anchor triple's optimum: 8th of 32 649 open, against 14 771st): solving
+        # the lowest first gives an incumbent that leaves the dual bounds below a few
+        # hundred supports instead of tens of thousands (~10-20 µs each).
+        probe = pool[np.argpartition(lb[pool], PROBE - 1)[:PROBE]]
+        best.update(probe, solver.solve(en.supports[probe], cs, best.rss, margin), gs.yy)
+        examined += len(probe)
+        pool = np.setdiff1d(pool, probe, assume_unique=True)
+        pool = pool[lb[pool] < threshold()]
     if complete and mu and not no_tan and len(pool):
         # Per support: the best common Lagrange multiplier on a grid, then, where many
         # stay open, one per force (a known anchor leaves most open under a common one:
