@@ -176,10 +176,7 @@ def _search_exact(gs, cs, sizes, deadline, sigma_mm, model, tau) -> tuple[dict, 
             return outcomes, True
         bounds = enumerate_bounds(gs, cs, tuple(group), local, expired)
         for K in group:
-            smaller = max((k for k in outcomes if 0 < k < K), default=None)
-            out = search_size(gs, K, cs, bounds[K], deadline, cutoff(K),
-                              None if smaller is None else (outcomes[smaller].support,
-                                                            outcomes[smaller].rss))
+            out = search_size(gs, K, cs, bounds[K], deadline, cutoff(K))
             if out is not None:
                 outcomes[K] = out
             elif not bounds[K].en.complete:

@@ -177,16 +177,9 @@ def enumerate_bounds(
 def search_size(
     gs: GridSystem, K: int, cs: ConstraintSet, bounds: tuple[Enumeration, np.ndarray],
     deadline: float | None = None, cutoff: float = np.inf,
-    smaller: tuple[np.ndarray, float] | None = None,
 ) -> SizeOutcome | None:
     """Best constrained support of K forces on ``gs`` with its certificate, from the
     bounds of :func:`enumerate_bounds`; None when no support of this size is feasible.
-
-    ``smaller``: the best support of a smaller size (grid indices) and its residual
-    (mm²), if known. One of the supports that contain it is at least as good (the added
-    forces may be zero); when the bound-ordered seeds are worse than that (a known
-    anchor's triples: 19.4 against a pair's 17.3 mm² on a 3D frame, and then the
-    incumbent prunes 2 % of 44 000 supports), those supports are seeded too.
 
     ``cutoff`` (mm²): supports whose residual is not below it do not matter to the
     caller (the count rule would not pick them), so they are pruned as if the incumbent
@@ -210,10 +203,6 @@ def search_size(
     lb = en.rss.copy()
     seed = _seeds(gs, en, lb, bounds)
     best.update(seed, solver.solve(en.supports[seed], cs, np.inf, margin), gs.yy)
-    if smaller is not None and best.rss > smaller[1] + margin:
-        more = _containing(en, lb, smaller[0], seed)
-        best.update(more, solver.solve(en.supports[more], cs, best.rss, margin), gs.yy)
-        seed = np.concatenate([seed, more])
 
     def threshold() -> float:
         return min(best.rss, cutoff) + margin
@@ -257,8 +246,9 @@ def search_size(
         # 110 000 exact solves → 22 on a 2D frame; for a few, solving them exactly is
         # cheaper than the Newton steps, ~5 ms a batch). The per-force bound starts from
         # the best common multiplier, so it is never lower: where the common one alone
-        # prunes little of a first batch (a known anchor's triples in 3D: 2 % of 44 000,
-        # 0.8 s of a 3 s frame), the rest go to the per-force bound at once.
+        # prunes little of a first batch (a known anchor's triples in 3D under a loose
+        # incumbent: 2 % of 44 000, 0.8 s of a 3 s frame), the rest go to the per-force
+        # bound at once.
         head = pool[:DUAL_PROBE]
         kept = tighten(head, dual)
         per_force_now = (len(pool) > DUAL_PROBE
@@ -296,23 +286,10 @@ def search_size(
                        complete, best.exact, excluded=best.rss >= cutoff)
 
 
-def _containing(en: Enumeration, lb: np.ndarray, smaller: np.ndarray, done: np.ndarray
-                ) -> np.ndarray:
-    """Up to 16 supports that contain every index of ``smaller``, the lowest lower bounds
-    first, other than ``done``."""
-    smaller = np.asarray(smaller, int)
-    if len(smaller) == 0 or len(smaller) >= en.supports.shape[1]:
-        return np.zeros(0, int)
-    contains = np.isfinite(lb)
-    for i in smaller:
-        contains &= (en.supports == i).any(axis=1)
-    contains[done] = False
-    idx = np.flatnonzero(contains)
-    return idx if len(idx) <= 16 else idx[np.argpartition(lb[idx], 15)[:16]]
-
-
 def _seeds(gs: GridSystem, en: Enumeration, lb: np.ndarray, bounds: SizeBounds
            ) -> np.ndarray:
+    """Up to 16 supports to solve first: the best achieved upper bounds, among all
+    supports (``bounds.ub``) or among the :data:`SEED_POOL` lowest lower bounds."""
     # −inf marks a value too ill-conditioned to trust: no information.
     fin = np.flatnonzero(np.isfinite(lb))
     if bounds.ub is not None and np.any(np.isfinite(bounds.ub)):
