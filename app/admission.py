@@ -102,4 +102,8 @@ class Waiters:
                 if f.done() and not f.cancelled():
                     self._wake_one()  # woken as the time ran out: pass the slot on
                 return not full()
+            except asyncio.CancelledError:  # the client went away while it waited
+                if f.done() and not f.cancelled():
+                    self._wake_one()  # woken first: pass the slot on
+                raise
         return True

@@ -77,6 +77,26 @@ def test_a_slot_freed_on_another_thread_admits_the_first_waiter_only():
     assert 0.09 <= t1 - t0 < 0.4 and t2 - t0 >= 0.55
 
 
+def test_a_waiter_cancelled_after_its_wake_passes_the_slot_on():
+    """A client that goes away just as a slot was freed for it: the next waiter gets it."""
+    slots, waiters = Slots(1, 1), Waiters(2.0, 4)
+
+    async def go():
+        first = asyncio.create_task(waiters.admit(slots.full))
+        await asyncio.sleep(0.01)
+        second = asyncio.create_task(waiters.admit(slots.full))
+        await asyncio.sleep(0.01)
+        slots.taken = 0
+        waiters._wake_one()  # the slot freed: the first waiter is woken ...
+        first.cancel()  # ... and its request cancelled before it resumes
+        t0 = time.perf_counter()
+        ok = await second
+        return first.cancelled(), ok, time.perf_counter() - t0
+
+    cancelled, ok, took = asyncio.run(go())
+    assert cancelled and ok and took < 0.5
+
+
 def test_no_more_than_the_limit_wait():
     async def go():
         w, slots = Waiters(0.3, 2), Slots(1, 1)
