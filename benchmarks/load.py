@@ -78,6 +78,7 @@ from latency import (  # noqa: E402
     request,
     rss_kb,
 )
+from machine import parallelism  # noqa: E402
 
 MIX = (("known", 0.70), ("global", 0.15), ("convex", 0.15))
 INVALID_SHARE = 0.05
@@ -480,34 +481,6 @@ def flat(samples: list[int]) -> tuple[bool, str]:
     return ok, (f"{samples[0] / 1024:.0f} MB ready, {first / 1024:.0f} after the first round, "
                 f"{end / 1024:.0f} at the end ({(end - first) / 1024:+.1f} MB: "
                 f"{'flat' if ok else 'GROWING'})")
-
-
-def _burn(n: int) -> float:
-    t0 = time.perf_counter()
-    s = 0
-    for i in range(n):
-        s += i * i
-    return time.perf_counter() - t0
-
-
-def parallelism(n: int = 2_000_000) -> float:
-    """How much work 2 busy processes got done at once relative to 1 (2.0: two free cores),
-    measured now: what a shared machine allows 2 worker processes at this moment."""
-    import multiprocessing
-
-    one = min(_burn(n) for _ in range(3))  # the best of 3 each: the machine's noise
-    with multiprocessing.get_context("spawn").Pool(2) as pool:
-        # Both started and idle (two sleeps answered by two processes), so that the two
-        # loops below run one in each.
-        while len(set(pool.map(_pid_after, [0.2, 0.2], chunksize=1))) < 2:
-            pass
-        two = min(max(pool.map(_burn, [n, n], chunksize=1)) for _ in range(3))
-    return 2 * one / two
-
-
-def _pid_after(sleep_s: float) -> int:
-    time.sleep(sleep_s)
-    return os.getpid()
 
 
 def main_breakdown(bodies, mix: str, n: int = 40) -> dict[str, float]:

@@ -41,6 +41,8 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from benchmarks.machine import parallelism  # noqa: E402
+
 SCENARIOS = ("held_pushed", "advancing", "appearing", "withdrawing")
 TARGET_RATIO = 1.8
 
@@ -62,28 +64,6 @@ def _recordings(folder: Path, count: int, n_frames: int, window: int, seed: int)
 
 def _noop(x: int) -> int:
     return x
-
-
-def _burn(n: int) -> float:
-    t = time.perf_counter()
-    s = 0
-    for i in range(n):
-        s += i * i
-    return time.perf_counter() - t
-
-
-def machine_check(n: int = 10_000_000) -> float:
-    """Speed-up of a pure-Python loop on 2 processes over 1: what the machine gives now
-    (2.0 on two idle cores; less when other processes hold them)."""
-    import multiprocessing as mp
-
-    one = _burn(n)
-    with mp.get_context("spawn").Pool(2) as pool:
-        pool.map(_burn, [1000, 1000])
-        t = time.perf_counter()
-        pool.map(_burn, [n, n])
-        two = time.perf_counter() - t
-    return 2 * one / two
 
 
 def _solve_file(path: str) -> float:
@@ -241,10 +221,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"- workload: {args.recordings} recordings x {args.frames} frames = {n} frames, "
               f"centred window {args.window} (generated in {time.perf_counter() - t:.1f} s)\n")
         load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-        burn0 = machine_check()
+        burn0 = parallelism()
         res = [scaling(tmp / "in", tmp / "warm", tmp, w) for w in (1, 2)]
         control = [plain(tmp / "in", tmp / "warm", w) for w in (1, 2)]
-        burn1 = machine_check()
+        burn1 = parallelism()
         load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         print(f"- the machine now: load average (1 min) {load0:.1f} before, {load1:.1f} after; "
               f"a pure-Python loop runs {burn0:.2f}x / {burn1:.2f}x faster on 2 processes "
