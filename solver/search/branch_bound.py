@@ -249,15 +249,13 @@ def search_size(
         # prunes little of a first batch (a known anchor's triples in 3D under a loose
         # incumbent: 2 % of 44 000, 0.8 s of a 3 s frame), the rest go to the per-force
         # bound at once.
-        head = pool[:DUAL_PROBE]
-        kept = tighten(head, dual)
-        per_force_now = (len(pool) > DUAL_PROBE
-                         and len(kept) > COMMON_KEPT_MAX * len(head))
-        if complete and not per_force_now:
-            kept = np.concatenate([kept, tighten(pool[DUAL_PROBE:], dual)])
-        elif complete:
-            kept = np.concatenate([kept, pool[DUAL_PROBE:]])
-        pool = kept
+        head, rest = pool[:DUAL_PROBE], pool[DUAL_PROBE:]
+        head = tighten(head, dual)
+        if complete and len(head) <= COMMON_KEPT_MAX * DUAL_PROBE:
+            rest = tighten(rest, dual)
+        # The rest stays open even when the deadline cut the head short: the bound the
+        # search reports then covers it.
+        pool = np.concatenate([head, rest])
         if complete and len(pool) > PER_FORCE_MIN:
             pool = tighten(pool, lambda idx: dual(idx, per_force=True))
     pool = pool[np.argsort(lb[pool], kind="stable")]
