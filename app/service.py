@@ -103,9 +103,10 @@ class Service:
     # ------------------------------------------------------------ admission
 
     def _pool_changed(self, running: int, queued: int) -> None:
-        """The pool's counts changed (under its lock, on any thread)."""
+        """The pool's counts changed (under its lock, on any thread: so its ``full``,
+        which takes the lock, is worked out here from the counts)."""
         self.metrics.pool_changed(running, queued)
-        if running + queued < self.settings.workers + self.settings.queue_capacity:
+        if running + queued < self.pool.workers + self.pool.queue_size:
             self.admission.freed()
 
     def busy(self, what: str) -> ApiError:
