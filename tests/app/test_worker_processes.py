@@ -54,6 +54,12 @@ def _until(cond, timeout_s: float = 120.0, what: str = "condition"):
     return value
 
 
+def _cpu_ticks(pid: int) -> int:
+    """User plus system CPU time of process ``pid`` in clock ticks (/proc/pid/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])
+
+
 def _metric(client: TestClient, name: str) -> float:
     """The value of one sample of ``/metrics`` (0 when absent)."""
     for line in client.get("/metrics").text.splitlines():
@@ -245,7 +251,12 @@ def test_a_killed_worker_process_is_replaced_and_the_service_goes_on(procs, know
     with ThreadPoolExecutor(1) as ex:
         reply = ex.submit(c.post, "/v1/estimate/batch", json=batch)
         busy = _until(lambda: [p["pid"] for p in svc.pool.processes() if p["busy"]], 60,
-                      "the batch to reach a worker process")[0]
+                      "the batch to be given a worker process")[0]
+        # A seat is busy from the moment the job is given to it, before the job has
+        # reached its process (a job whose process dies before then is requeued, not
+        # lost): kill it once it has solved in there for a while.
+        cpu0 = _cpu_ticks(busy)
+        _until(lambda: _cpu_ticks(busy) - cpu0 >= 20, 60, "the batch to run in the process")
         os.kill(busy, signal.SIGKILL)
         r = reply.result(timeout=60)
     assert r.status_code == 503 and r.headers["retry-after"] == "1"
