@@ -64,8 +64,10 @@ from rodforce.solver.evaluation.imaging import shifted_positions  # noqa: E402
 from rodforce.solver.evaluation.runs import problem_from_case  # noqa: E402
 from rodforce.solver.evaluation.scoring import GatedScore, pool_gated, score_gated  # noqa: E402
 from rodforce.solver.evaluation.synthetic import Case  # noqa: E402
+from rodforce.solver.methods.common import build_model  # noqa: E402
 from rodforce.solver.methods.estimate import estimate  # noqa: E402
 from rodforce.solver.methods.noise_recording import recording_noise  # noqa: E402
+from rodforce.solver.model.noise_pool import FrameEvidence, pooled_noise  # noqa: E402
 
 METHODS = ("known", "global")
 N_REFERENCE = len(REFERENCE_MODELS)
@@ -96,7 +98,7 @@ def measured_rms(points: np.ndarray, case: Case, shift_mm: float) -> float:
     return float(np.sqrt(np.mean(d**2) / true.shape[1]))
 
 
-ERROR_MODELS = ("white", "estimate", "recording", "true")
+ERROR_MODELS = ("white", "estimate", "recording", "true", "oracle")
 """How the error model is set (``--error-model``): the default (white noise of the points'
 own σ), ``{"kernel": "estimate"}`` (REML on the frame), or the row's true model stated
 (rows whose error the solver's kernels represent exactly: white noise and Gaussian
@@ -110,6 +112,9 @@ ERROR_MODEL_TEXT = {
                  "(rodforce.estimate_error_model, as a recording does), then stated",
     "true": "each row's own model stated where the solver's kernels represent it "
             "(white, Gaussian convolution in every coordinate); other rows the default",
+    "oracle": "one model per row pooled by REML over the row's frames' *true* errors "
+              "(points minus the true curve at the nodes' arclength; the anchor's and "
+              "stretch nuisance columns the only fixed effects, no forces), then stated",
 }
 
 
@@ -162,14 +167,53 @@ def pooled_models(cases: list[SplitCase], frames: dict) -> dict[int, dict]:
     return out
 
 
+def true_error(case: Case, points: np.ndarray, shift_mm: float) -> FrameEvidence:
+    """A frame's actual centerline error on the solver's own nodes, as REML evidence with
+    no forces: the prepared points minus the true curve at each node's arclength (the
+    smoothed curve's, from its first point, plus the tip shortfall ``shift_mm``); the
+    anchor's affine and stretch columns are the fixed effects."""
+    model = build_model(problem_from_case(case, points, method="global"))
+    true = np.stack([np.interp(model.s + shift_mm, case.sim.s_mm, c)
+                     for c in np.asarray(case.points_mm, float).T], 1)
+    E = model.cl.raw_mm - true
+    return FrameEvidence(E, np.zeros((E.size, 0)), model.N, model.s, None)
+
+
+def oracle_models(cases: list[SplitCase], frames: dict,
+                  fitted: dict | None = None) -> dict[int, dict]:
+    """Per row, the error model pooled by REML over its frames' true errors
+    (:func:`true_error`); ``fitted`` (if given) gets each row's :class:`NoiseModel`."""
+    by_row: dict[int, list] = defaultdict(list)
+    for sc in cases:
+        key = (sc.family, sc.frame_seed)
+        if key not in frames:
+            frames[key] = sc.frame()
+        case = frames[key]
+        real = realize(sc.model, case.points_mm, case.sim.s_mm, sc.rng())
+        if real is not None:
+            by_row[sc.row].append(true_error(case, *real))
+    out = {}
+    for row, evidence in by_row.items():
+        model = pooled_noise(evidence)
+        if fitted is not None:
+            fitted[row] = model
+        out[row] = model.to_request()
+    return out
+
+
 def run(cases: list[SplitCase], deadline_s: float | None, log=sys.stderr,
-        error_model: str = "white") -> tuple[dict[int, Row], bool]:
-    """Every case, frame index first (a deadline thins every row alike)."""
+        error_model: str = "white", stated_models: dict | None = None
+        ) -> tuple[dict[int, Row], bool]:
+    """Every case, frame index first (a deadline thins every row alike); the rows' pooled
+    models (``recording``, ``oracle``) go into ``stated_models`` when given."""
     t0 = time.perf_counter()
     rows: dict[int, Row] = {}
     frames: dict[tuple[str, int], Case] = {}
     truncated = False
-    pooled = pooled_models(cases, frames) if error_model == "recording" else {}
+    pooled = (pooled_models(cases, frames) if error_model == "recording"
+              else oracle_models(cases, frames) if error_model == "oracle" else {})
+    if stated_models is not None:
+        stated_models.update(pooled)
     for k, sc in enumerate(sorted(cases, key=lambda c: (c.index, c.row, c.family))):
         row = rows.setdefault(sc.row, Row(sc.model))
         if deadline_s is not None and time.perf_counter() - t0 > deadline_s:
@@ -259,15 +303,18 @@ def main(argv: list[str] | None = None) -> int:
                     help="start no new frame after this many seconds")
     ap.add_argument("--out", default=None, help="also write the report to this file")
     ap.add_argument("--error-model", choices=ERROR_MODELS, default="white",
-                    help="white: the default; estimate: REML on each frame; true: the "
-                    "row's own model stated where the solver's kernels represent it")
+                    help="white: the default; estimate: REML on each frame; recording: "
+                    "pooled REML over the row's frames; true: the row's own model stated "
+                    "where the solver's kernels represent it; oracle: pooled REML of the "
+                    "frames' true errors")
     args = ap.parse_args(argv)
     base = QUICK_FRAMES if args.quick else DEFAULT_FRAMES
     frames = (args.frames or base[0], args.split_frames or base[1])
     rows_wanted = None if args.rows is None else [int(r) for r in args.rows.split(",")]
     t0 = time.perf_counter()
+    stated: dict[int, dict] = {}
     rows, truncated = run(select(frames, rows_wanted), args.deadline,
-                          error_model=args.error_model)
+                          error_model=args.error_model, stated_models=stated)
     lines = ["# Today's methods under the validation split of error models (issue 22)", ""]
     lines += environment_lines(f"python benchmarks/error_model.py {' '.join(argv)}")
     lines += [f"- error model: {args.error_model} ({ERROR_MODEL_TEXT[args.error_model]})"]
@@ -289,6 +336,11 @@ def main(argv: list[str] | None = None) -> int:
         table(rows),
         "",
     ]
+    for i in sorted(stated):
+        m = stated[i]
+        lines.append(f"- row {i} stated: {m['kernel']}, σ_w {m['white_mm']:.4f} mm"
+                     + (f", σ_c {m['correlated_mm']:.4f} mm, ℓ "
+                        f"{m['correlation_length_mm']:.1f} mm" if m["correlated_mm"] else ""))
     for i in sorted(rows):
         lines += [f"- row {i} failed: {f}" for f in rows[i].failures]
     text = "\n".join(lines)

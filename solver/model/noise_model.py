@@ -35,17 +35,23 @@ columns), and the intervals use the same covariance. White noise is W = I.
 the kernel, the fixed effects being the anchor's nuisance columns and the columns of the
 forces a first fit found (so force-free stretches keep their rest shape and the error
 has no part in the forces' own columns). σ_w² is profiled out in closed form; ρ and ℓ
-are searched on a grid (:data:`RHO_GRID`, :data:`LENGTH_GRID_MM`), refined by a parabola
-in log ℓ. The correlated part is kept only when the REML likelihood-ratio statistic
-against white noise exceeds :data:`LR_THRESHOLD`.
+are searched on a grid (:data:`RHO_GRID`, :data:`LENGTH_GRID_MM`), then refined jointly
+in (log ℓ, log ρ) from the grid's minimum (:func:`joint_minimum`): σ_c and ℓ trade
+along a ridge of the likelihood, so a parabola in each one at the other's grid value
+stops short of the minimum (on pooled frames of a 0.1 mm, ℓ 42 mm error it gave σ_c 0.084
+and ℓ 36 mm, −2 log L 12–26 above the joint minimum at 0.100 and 42 mm). The correlated
+part is kept only when the REML likelihood-ratio statistic against white noise exceeds
+:data:`LR_THRESHOLD`.
 """
 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import minimize
 from scipy.special import gammaln
 
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
@@ -110,13 +116,17 @@ class SineBasis:
         keep = np.flatnonzero(S > SPECTRUM_CUT * spectral_density(kernel, np.zeros(1), ell)[0])
         return int(max(keep[-1] + 1 if len(keep) else 1, 2))
 
-    def factor(self, kernel: str, ell: float) -> tuple[np.ndarray, np.ndarray]:
+    def factor(self, kernel: str, ell: float, cache: bool = True
+               ) -> tuple[np.ndarray, np.ndarray]:
         """``(C, D²)`` with ``K_ℓ ≈ (Φ C)(D²)(Φ C)ᵀ`` and ``Φ C`` orthonormal: C (m, r)
         maps the basis to the kernel's orthonormal eigenvectors, D² (r,) their variances.
-        Cached per (kernel, ℓ)."""
+        Cached per (kernel, ℓ) unless ``cache`` is false (a continuous search's lengths)."""
         key = (kernel, float(ell))
-        if key not in self._factors:
-            self._factors[key] = self._factor(kernel, float(ell))
+        if key in self._factors:
+            return self._factors[key]
+        if not cache:
+            return self._factor(kernel, float(ell))
+        self._factors[key] = self._factor(kernel, float(ell))
         return self._factors[key]
 
     def _factor(self, kernel: str, ell: float) -> tuple[np.ndarray, np.ndarray]:
@@ -184,11 +194,12 @@ class Moments:
 
 
 def profiles(basis: SineBasis, kernel: str, ell: float, mo: Moments,
-              rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+              rho: np.ndarray, cache: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """−2 log L (σ_w² profiled) for each ρ (k,) at one kernel and length: restricted
-    (REML, to estimate ρ and ℓ) and full (ML, to compare fixed effects)."""
+    (REML, to estimate ρ and ℓ) and full (ML, to compare fixed effects). ``cache``: keep
+    the basis's factor at ``ell`` (:meth:`SineBasis.factor`)."""
     n, d, p = mo.n, mo.d, mo.p
-    C, d2 = basis.factor(kernel, ell)
+    C, d2 = basis.factor(kernel, ell, cache)
     m = C.shape[0]
     Ur = C.T @ mo.PhiR[:m]  # (r, d)
     UX = np.einsum("mr,mdp->rdp", C, mo.PhiX[:m], optimize=True)
@@ -250,6 +261,42 @@ def grid_minimum(vals: np.ndarray) -> tuple[float, int, int, float, float]:
     i, j = int(i), int(j) + 1
     return (float(vals[i, j]), i, j, parabola_log(LENGTH_GRID_MM, vals[:, j], i),
             parabola_log(RHO_GRID[1:], vals[i, 1:], j - 1))
+
+
+def reml_at(basis: SineBasis, kernel: str, mo: Moments, ell: float, rho: float) -> float:
+    """−2 log L_R (σ_w² profiled) at one (kernel, ℓ, ρ); the factor at ``ell`` not
+    cached."""
+    return float(profiles(basis, kernel, ell, mo, np.array([rho]), cache=False)[0][0])
+
+
+def joint_minimum(objective: Callable[[float, float], float], vals: np.ndarray
+                  ) -> tuple[float, float, float]:
+    """The correlated minimum of −2 log L_R over (ℓ, ρ), searched jointly: from the
+    minimum of its (:data:`LENGTH_GRID_MM`, :data:`RHO_GRID`) table ``vals``, Nelder–Mead
+    in (log ℓ, log ρ) on ``objective(ℓ, ρ)`` within the grids' ranges. Returns
+    ``(value, ℓ, ρ)``; the grid's point when the search does not go below it."""
+    value, i, j, _, _ = grid_minimum(vals)
+    x0 = np.log([LENGTH_GRID_MM[i], RHO_GRID[j]])
+    if not np.isfinite(value):
+        return value, float(LENGTH_GRID_MM[i]), float(RHO_GRID[j])
+    steps = 0.5 * np.array([np.log(LENGTH_GRID_MM[1] / LENGTH_GRID_MM[0]),
+                            np.log(RHO_GRID[2] / RHO_GRID[1])])
+    lo = np.log([LENGTH_GRID_MM[0], RHO_GRID[1]])
+    hi = np.log([LENGTH_GRID_MM[-1], RHO_GRID[-1]])
+    # first simplex: half a step up each axis (down at the grid's upper end)
+    up = np.where(x0 + steps <= hi, steps, -steps)
+    simplex = np.array([x0, x0 + [up[0], 0.0], x0 + [0.0, up[1]]])
+
+    def f(x: np.ndarray) -> float:
+        v = objective(float(np.exp(x[0])), float(np.exp(x[1])))
+        return v if np.isfinite(v) else 1e300
+
+    res = minimize(f, x0, method="Nelder-Mead", bounds=list(zip(lo, hi, strict=True)),
+                   options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-3,
+                            "maxiter": 400})
+    if not res.fun < value:
+        return value, float(LENGTH_GRID_MM[i]), float(RHO_GRID[j])
+    return float(res.fun), float(np.exp(res.x[0])), float(np.exp(res.x[1]))
 
 
 def subsets(k: int) -> list[tuple[int, ...]]:
@@ -353,11 +400,13 @@ def _decide(basis: SineBasis, mo: Moments, R: np.ndarray, X: np.ndarray,
 
 
 def _reml_fit(basis: SineBasis, mo: Moments, R: np.ndarray, X: np.ndarray) -> NoiseModel:
-    """REML of (kernel, ℓ, ρ, σ_w) on the grids, refined by parabolas in log ℓ, log ρ."""
+    """REML of (kernel, ℓ, ρ, σ_w): each kernel's grid minimum refined jointly in
+    (log ℓ, log ρ) (:func:`joint_minimum`), the kernel of the lower one kept."""
     tables = {k: profile_grid(basis, k, mo) for k in ESTIMATED_KERNELS}
-    fits = {k: grid_minimum(v) for k, v in tables.items()}
+    fits = {k: joint_minimum(lambda ell, rho, k=k: reml_at(basis, k, mo, ell, rho), v)
+            for k, v in tables.items()}
     kernel = min(fits, key=lambda k: fits[k][0])
-    value, _, _, ell, rho = fits[kernel]
+    value, ell, rho = fits[kernel]
     white = tables[ESTIMATED_KERNELS[0]][0, 0]
     sw = profiled_sigma(basis, kernel, ell, R, X, rho)
     return NoiseModel(kernel, sw, sw * float(np.sqrt(rho)), ell, "estimated",

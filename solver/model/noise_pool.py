@@ -9,11 +9,13 @@ forces sit elsewhere, so what one frame's forces absorb shows in another's resid
 pooled estimate shares the kernel, ℓ and ρ = σ_c²/σ_w² across the frames (each frame keeps
 its own profiled σ_w):
 
-    (kernel, ℓ, ρ) = argmin Σ_f −2 log L_R,f(kernel, ℓ, ρ | S_f),
+    (kernel, ℓ, ρ) = argmin Σ_f −2 log L_R,f(kernel, ℓ, ρ | S_f)
 
-alternating with each frame's support S_f: the subset of its white-noise search's forces
-chosen by the count rule *at the pooled parameters* (the smallest K at which no further
-force lowers −2 log L by more than the rule's penalty τ). Frames with given positions
+(searched on the grids, then jointly in log ℓ and log ρ:
+:func:`~rodforce.solver.model.noise_model.joint_minimum`), alternating with each frame's
+support S_f: the subset of its white-noise search's forces chosen by the count rule *at
+the pooled parameters* (the smallest K at which no further force lowers −2 log L by more
+than the rule's penalty τ). Frames with given positions
 (``known``) keep all their forces. Correlated error is kept when the pooled
 likelihood-ratio statistic against white noise exceeds
 :data:`~rodforce.solver.model.noise_model.LR_THRESHOLD`.
@@ -32,9 +34,10 @@ from rodforce.solver.model.noise_model import (
     SineBasis,
     choose_set,
     fixed_ml,
-    grid_minimum,
+    joint_minimum,
     profile_grid,
     profiled_sigma,
+    reml_at,
     subsets,
 )
 from rodforce.solver.problem import NoiseModel
@@ -95,6 +98,10 @@ class FrameEvidence:
             self._reml[key] = profile_grid(self.basis, kernel, self.effects.moments(self.keep))
         return self._reml[key]
 
+    def reml_at(self, kernel: str, ell: float, rho: float) -> float:
+        """−2 log L_R at one (kernel, ℓ, ρ) on the current support."""
+        return reml_at(self.basis, kernel, self.effects.moments(self.keep), ell, rho)
+
     def choose_support(self, kernel: str, ell: float, rho: float) -> None:
         """The count rule at fixed (kernel, ℓ, ρ) over subsets of the frame's forces."""
         if self.tau is None or self.forces == 0:
@@ -118,9 +125,11 @@ def pooled_noise(frames: list[FrameEvidence], rounds: int = ROUNDS) -> NoiseMode
     best = None
     for r in range(rounds):
         totals = {k: sum(f.reml(k) for f in frames) for k in ESTIMATED_KERNELS}
-        fits = {k: grid_minimum(v) for k, v in totals.items()}
+        fits = {k: joint_minimum(lambda ell, rho, k=k: sum(f.reml_at(k, ell, rho)
+                                                           for f in frames), v)
+                for k, v in totals.items()}
         kernel = min(fits, key=lambda k: fits[k][0])
-        value, _, _, ell, rho = fits[kernel]
+        value, ell, rho = fits[kernel]
         best = (kernel, ell, rho, float(totals[kernel][0, 0] - value))
         previous = [f.keep for f in frames]
         if r == rounds - 1:
