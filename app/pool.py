@@ -16,10 +16,9 @@ of Python (the GIL: two solver threads did 84 ``known`` frames/s where two proce
 272), so the hot paths go to processes and the rest stays on threads, against the same
 slots.
 
-Each seat's process is its own :class:`~rodforce.app.channel.ProcessChannel` (one
-process on one pipe, a job written to it by the thread that submits it) started by
+Each seat's process is its own ``ProcessPoolExecutor(max_workers=1)`` started by
 ``spawn`` (``fork`` would copy a process that has threads: the event loop's, uvicorn's,
-the warm-up's), so a process that dies breaks only its own channel. The pool dispatches
+the warm-up's), so a process that dies breaks only its own executor. The pool dispatches
 itself: a job waits in the pool's queue, not in a busy process's, and goes to the first
 free seat that can run it; so ``running`` and ``queued`` are exact, and a new process
 takes no work before its warm-up function has run in it.
@@ -50,14 +49,12 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import Future, InvalidStateError, ThreadPoolExecutor
+from concurrent.futures import Future, InvalidStateError, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from multiprocessing import spawn as _spawn
 from pathlib import Path
 from typing import Any, TypeVar
-
-from rodforce.app.channel import ProcessChannel
 
 T = TypeVar("T")
 
@@ -124,7 +121,7 @@ class ProcessSpec:
     warm_args : tuple
         Its (picklable) arguments.
     initializer, initargs
-        Run first in every process, as ``initializer(*initargs)``.
+        ``ProcessPoolExecutor``'s: run first in every process.
     context : str
         The multiprocessing start method.
     """
@@ -153,11 +150,12 @@ class _Job:
 
 
 class _Process:
-    """One worker process on its channel, warm or not yet."""
+    """One worker process: a single-process executor, warm or not yet."""
 
     def __init__(self, spec: ProcessSpec) -> None:
-        self.channel = ProcessChannel(multiprocessing.get_context(spec.context),
-                                       spec.initializer, spec.initargs)
+        self.executor = ProcessPoolExecutor(
+            max_workers=1, mp_context=multiprocessing.get_context(spec.context),
+            initializer=spec.initializer, initargs=spec.initargs)
         self.ready = False
         self.info: dict = {}
 
@@ -166,8 +164,8 @@ class _Process:
         return self.info.get("pid")
 
     def alive(self) -> bool:
-        """False once the process has ended, a zombie its channel has not reaped yet
-        included (the channel notices a death only a moment later: a job given to it
+        """False once the process has ended, a zombie its executor has not reaped yet
+        included (the executor notices a death only a moment later: a job given to it
         meanwhile would be lost with the process, though it never ran)."""
         pid = self.pid
         if pid is None:
@@ -198,9 +196,9 @@ class _Seat:
     started: Future = field(default_factory=Future)  # first start: warm-up info or error
 
 
-def _stop_channels(procs: list[_Process]) -> None:
+def _stop_executors(procs: list[_Process]) -> None:
     for proc in procs:
-        proc.channel.shutdown(wait=True, cancel_futures=True)
+        proc.executor.shutdown(wait=True, cancel_futures=True)
 
 
 def _settle(fut: Future, result: Any = None, exc: BaseException | None = None) -> None:
@@ -388,7 +386,7 @@ class SolverPool:
             try:
                 if not proc.alive():
                     raise BrokenProcessPool("the worker process has ended")
-                inner = proc.channel.submit(job.fn, *job.args)
+                inner = proc.executor.submit(job.fn, *job.args)
             except (BrokenProcessPool, RuntimeError):
                 if self._closed:
                     self._complete(seat, job, exc=PoolClosed("the pool is shutting down"))
@@ -422,8 +420,8 @@ class SolverPool:
             self._complete(seat, job, result=result)
 
     def _ended(self, seat: _Seat, job: _Job, proc: _Process, inner: Future) -> None:
-        """A process job's channel future is done (in the channel's reader thread)."""
-        if inner.cancelled():  # a channel never cancels a job: only as the pool stops
+        """A process job's executor future is done (in the executor's thread)."""
+        if inner.cancelled():  # the executor was shut down under it
             self._complete(seat, job, exc=PoolClosed("the pool is shutting down"))
             return
         exc = inner.exception()
@@ -481,10 +479,10 @@ class SolverPool:
             proc = _Process(self._spec)
             with self._lock:
                 if self._closed:
-                    proc.channel.shutdown(wait=False)
+                    proc.executor.shutdown(wait=False)
                     return
                 seat.proc = proc
-            warm = proc.channel.submit(self._spec.warm, *self._spec.warm_args)
+            warm = proc.executor.submit(self._spec.warm, *self._spec.warm_args)
         except (OSError, RuntimeError, BrokenProcessPool) as exc:  # no process left, say
             self._start_failed(seat, f"{type(exc).__name__}: {exc}", retry)
             return
@@ -496,7 +494,7 @@ class SolverPool:
         error = (f"{type(exc).__name__}: {exc}" if exc is not None else
                  "cancelled" if warm.cancelled() else info.get("error"))
         if error:
-            proc.channel.shutdown(wait=False, cancel_futures=True)
+            proc.executor.shutdown(wait=False, cancel_futures=True)
             self._start_failed(seat, error, retry)
             return
         with self._lock:
@@ -529,7 +527,7 @@ class SolverPool:
             if seat.proc is not proc or self._closed:
                 return  # already replaced, or stopping
             proc.ready = False
-        proc.channel.shutdown(wait=False, cancel_futures=True)
+        proc.executor.shutdown(wait=False, cancel_futures=True)
         self._log.error("worker process ended; starting a new one",
                         extra={"seat": seat.index, "pid": proc.pid, "why": why})
         if self._on_restart is not None:
@@ -563,18 +561,19 @@ class SolverPool:
         self._threads.shutdown(wait=False, cancel_futures=True)
         for pid in busy:
             # Only busy ones: their process is alive (it has not answered), so the pid is
-            # still theirs. An idle process exits on the channel's shutdown by itself.
+            # still theirs. An idle process exits on the executor's shutdown by itself.
             if pid is not None:
                 try:
                     os.kill(pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
-        # Wait (a little) for the processes to end: uvicorn ends a server stopped by a
-        # signal by raising it again, which skips the exit handlers that would otherwise
-        # reap them. A process still warming up may outlast the wait (it ends by itself
-        # once its pipe closes, or its parent watch sees this process gone).
+        # Wait (a little) for the executors to wind down and let their queues go: their
+        # semaphores are released when collected, and uvicorn ends a server stopped by a
+        # signal by raising it again, which skips the exit handlers; the semaphores would
+        # be left to multiprocessing's resource tracker, which says so in plain text on
+        # stderr ("leaked semaphore objects"). A process still warming up may outlast it.
         if procs:
-            stopper = threading.Thread(target=_stop_channels, args=(procs,), daemon=True,
+            stopper = threading.Thread(target=_stop_executors, args=(procs,), daemon=True,
                                        name="rodforce-pool-stop")
             stopper.start()
             stopper.join(STOP_WAIT_S)
