@@ -333,6 +333,24 @@ def _number(value: float, scale: float | None = None) -> float:
     return float(f"{v:.{SIGNIFICANT_DIGITS}g}")
 
 
+def _numbers(values: np.ndarray) -> list[float]:
+    """:func:`_number` of every value of an array (flattened), without a scale: the same
+    floats, at a third of the cost (the fitted shape's 303 numbers, 0.64 → 0.2 ms).
+
+    ``round(v, n)`` is correctly rounded (the closest double to ``v`` rounded to ``n``
+    decimals), which is what formatting to :data:`SIGNIFICANT_DIGITS` digits and
+    parsing back gives once ``n`` counts those digits from ``v``'s leading one.
+    """
+    a = np.asarray(values, dtype=float).ravel()
+    # The rest (0, inf, nan, and beyond 1e300, where rounding up can overflow) one by one.
+    regular = (np.abs(a) < 1e300) & (a != 0.0)
+    decimals = np.zeros(a.shape, dtype=np.int64)
+    decimals[regular] = (SIGNIFICANT_DIGITS - 1
+                         - np.floor(np.log10(np.abs(a[regular]))).astype(np.int64))
+    return [round(v, n) if r else _number(v)
+            for v, n, r in zip(a.tolist(), decimals.tolist(), regular.tolist(), strict=True)]
+
+
 @dataclass
 class Result:
     """What every method returns."""
@@ -370,8 +388,11 @@ class Result:
             return {}
         n = len(self.s_nodes_mm)
         idx = np.unique(np.linspace(0, n - 1, min(n, self.SHAPE_POINTS)).round().astype(int))
-        return {"shape_mm": [[_number(v) for v in p] for p in self.fitted_points_mm[idx]],
-                "shape_s_mm": [_number(v) for v in self.s_nodes_mm[idx]]}
+        points = self.fitted_points_mm[idx]
+        flat = _numbers(points)
+        d = points.shape[1]
+        return {"shape_mm": [flat[i:i + d] for i in range(0, len(flat), d)],
+                "shape_s_mm": _numbers(self.s_nodes_mm[idx])}
 
     def to_dict(self) -> dict:
         """The reply (``EstimateResponse``): numbers rounded by :func:`_number`, force
