@@ -157,3 +157,30 @@ def test_a_recording_of_white_noise_keeps_white_noise():
         frames.append(case.points_mm + rng.normal(0.0, 0.1, case.points_mm.shape))
     model = rodforce.estimate_error_model(frames, 600.0, method="global")
     assert model["kernel"] == "white" and abs(model["white_mm"] - 0.1) < 0.015
+
+
+def test_a_pooled_estimate_reaches_the_likelihood_of_the_true_error_model():
+    """σ_c and ℓ trade along a ridge of the likelihood: refined one at a time from the
+    grid, they stopped short of it (ℓ 35 mm, σ_c 0.08 mm for this 42 mm, 0.1 mm error,
+    −2 log L 13 above the true model's); jointly, the estimate is at least as likely as
+    the truth, as a maximum of the (restricted) likelihood must be."""
+    from rodforce.solver.model.noise_pool import FrameEvidence, pooled_noise
+
+    rng = np.random.default_rng(7)
+    chol = np.linalg.cholesky(_kernel("squared_exponential", 42.4) + 1e-9 * np.eye(len(S)))
+    X = _line_effects(2)
+    frames = []
+    for _ in range(12):
+        e = 0.1 * chol @ rng.standard_normal((len(S), 2)) + 0.02 * rng.standard_normal(
+            (len(S), 2))
+        frames.append(FrameEvidence(e, np.zeros((2 * len(S), 0)), X, S, None))
+    got = pooled_noise(frames)
+    assert got.kernel == "squared_exponential" and got.source == "estimated"
+
+    def m2logl(ell: float, sc: float, sw: float) -> float:
+        return sum(f.reml_at("squared_exponential", ell, (sc / sw) ** 2) for f in frames)
+
+    assert (m2logl(got.correlation_length_mm, got.correlated_mm, got.white_mm)
+            <= m2logl(42.4, 0.1, 0.02) + 0.5)
+    assert abs(got.correlated_mm - 0.1) < 0.02 and abs(got.correlation_length_mm - 42.4) < 8
+    assert abs(got.white_mm - 0.02) < 0.002
