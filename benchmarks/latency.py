@@ -132,6 +132,52 @@ def request(conn: http.client.HTTPConnection, method: str, path: str,
     return r.status, r.read()
 
 
+def request_id(conn: http.client.HTTPConnection, path: str, body: bytes
+               ) -> tuple[int, str | None]:
+    """One POST on a kept-alive connection: (status, the reply's ``X-Request-ID``), which
+    names the request's line in the server's log."""
+    conn.request("POST", path, body=body, headers={"Content-Type": "application/json"})
+    r = conn.getresponse()
+    r.read()
+    return r.status, r.getheader("x-request-id")
+
+
+def logged_requests(log: Path) -> dict[str, dict]:
+    """The server's request log lines by request id (``duration_ms``, ``queue_ms``,
+    ``solve_ms`` as the middleware logs them)."""
+    out = {}
+    for line in log.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if rec.get("msg") == "request" and "request_id" in rec:
+            out[rec["request_id"]] = rec
+    return out
+
+
+def overhead_split(res: dict, inproc: list[float], log: Path) -> dict[str, float] | None:
+    """Medians over the paired frames of where the HTTP overhead goes (ms): outside the
+    server process's app (client, network, uvicorn: client time minus the logged
+    duration), in the main process (the logged duration minus queue and solve: JSON,
+    validation, routing, the hand-over to the worker and back, writing the reply) and in
+    the worker around the solve (its logged solve time minus the in-process one: the
+    reply's rendering, and any difference of the process itself)."""
+    logged = logged_requests(log)
+    rows = []
+    for rid, client_ms, own_ms in zip(res["ids"], res["client_ms"], inproc, strict=True):
+        rec = logged.get(rid or "")
+        if rec is None or "solve_ms" not in rec:
+            continue
+        dur, queue, solve = rec["duration_ms"], rec.get("queue_ms", 0.0), rec["solve_ms"]
+        rows.append((client_ms - dur, dur - queue - solve, solve - own_ms))
+    if not rows:
+        return None
+    a = np.array(rows)
+    return {"outside": float(np.median(a[:, 0])), "main": float(np.median(a[:, 1])),
+            "worker": float(np.median(a[:, 2])), "frames": len(rows)}
+
+
 def rss_kb(pid: int) -> dict[str, int]:
     """VmRSS and VmHWM (peak) of a process in kB, from /proc/PID/status."""
     out = {}
@@ -254,21 +300,28 @@ def run_paired(server: Server, bodies: list[bytes], problems: list) -> tuple[dic
     lat: list[float] = []
     inproc: list[float] = []
     paired: list[float] = []  # HTTP minus in-process, frame by frame
+    ids: list[str | None] = []  # the 200s' request ids and client times, for the split
+    client_ms: list[float] = []
     statuses: dict[int, int] = {}
     busy, c0 = 0.0, cpu_s(server.pid)
     for body, problem in zip(bodies, problems, strict=True):
         t0 = time.perf_counter()
-        status, _ = request(conn, "POST", "/v1/estimate", body)
+        status, rid = request_id(conn, "/v1/estimate", body)
         dt = time.perf_counter() - t0
         busy += dt
         statuses[status] = statuses.get(status, 0) + 1
-        inproc.append(estimate_ms(problem))
+        own = estimate_ms(problem)
         if status == 200:
+            inproc.append(own)
             lat.append(dt * 1e3)
-            paired.append(dt * 1e3 - inproc[-1])
+            paired.append(dt * 1e3 - own)
+            ids.append(rid)
+            client_ms.append(dt * 1e3)
     conn.close()
     res = {"latency_ms": lat, "statuses": statuses, "wall_s": busy, "paired_ms": paired,
-           "fps": statuses.get(200, 0) / busy, "cpu": (cpu_s(server.pid) - c0) / busy}
+           "fps": statuses.get(200, 0) / busy, "cpu": (cpu_s(server.pid) - c0) / busy,
+           "ids": ids, "client_ms": client_ms,
+           "cpu_ms_per_frame": (cpu_s(server.pid) - c0) * 1e3 / max(len(lat), 1)}
     return res, inproc
 
 
@@ -301,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
             for c in levels:
                 if c == 1:  # in-process times interleaved with these requests
                     res, inproc[m] = run_paired(srv, encoded[m], solver_problems(frames[m]))
+                    time.sleep(0.2)  # the last request's log line
+                    res["split"] = overhead_split(res, inproc[m], srv.log)
                 else:
                     res = run_clients(srv, encoded[m], c)
                 rows.append((m, c, res))
@@ -343,6 +398,14 @@ def main(argv: list[str] | None = None) -> int:
                   f"= {p50 - i50:.2f} ms (target <= {OVERHEAD_TARGET_MS} ms: {verdict}); "
                   f"median of the frames' own differences "
                   f"{percentiles(res['paired_ms'])[0]:.2f} ms.")
+            if (sp := res.get("split")) is not None:
+                print(f"Where it goes (medians over {sp['frames']} frames): outside the "
+                      f"server's app (client, loopback, uvicorn) {sp['outside']:.2f} ms; "
+                      f"the main process's app (JSON, validation, routing, the hand-over "
+                      f"to the worker process and back, the reply) {sp['main']:.2f} ms; "
+                      f"the worker around the solve (rendering the reply) "
+                      f"{sp['worker']:.2f} ms. The main process's CPU: "
+                      f"{res['cpu_ms_per_frame']:.2f} ms a request.")
     print()
     print(f"Total wall time {time.perf_counter() - t_start:.0f} s.")
     failed = any(set(res["statuses"]) - {200} for _, _, res in rows)
