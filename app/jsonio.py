@@ -66,14 +66,20 @@ class FastJSONRoute(APIRoute):
         return route_handler
 
 
-def json_reply(body: Any, status_code: int = 200) -> Response:
-    """``body`` (JSON-able: dicts, lists, str, int, float, bool, None) as an
-    ``application/json`` reply, not validated again. A non-finite float would be written
-    as null, as pydantic writes it; the estimate routes never send one
-    (:func:`rodforce.app.service.all_finite`). A value orjson does not write (an integer
-    beyond 64 bits, a key that is not a string) is written by pydantic instead."""
+def reply_bytes(body: Any) -> bytes:
+    """``body`` (JSON-able: dicts, lists, str, int, float, bool, None) as JSON, not
+    validated again. A non-finite float would be written as null, as pydantic writes it;
+    the estimate routes never send one (:func:`rodforce.app.service.all_finite`). A value
+    orjson does not write (an integer beyond 64 bits, a key that is not a string) is
+    written by pydantic instead."""
     try:
-        content = orjson.dumps(body)
+        return orjson.dumps(body)
     except orjson.JSONEncodeError:
-        content = pydantic_core.to_json(body, inf_nan_mode="null")
+        return pydantic_core.to_json(body, inf_nan_mode="null")
+
+
+def json_reply(body: Any, status_code: int = 200) -> Response:
+    """``body`` as an ``application/json`` reply (:func:`reply_bytes`; bytes are sent as
+    they are)."""
+    content = body if isinstance(body, bytes) else reply_bytes(body)
     return Response(content, status_code=status_code, media_type="application/json")

@@ -31,7 +31,7 @@ from rodforce.app.errors import ApiError  # noqa: E402
 from rodforce.app.jsonlog import get_logger  # noqa: E402
 from rodforce.app.middleware import ServiceMiddleware  # noqa: E402
 from rodforce.app.pages import examples, mount_static, pages  # noqa: E402
-from rodforce.app.routes import ops, v1  # noqa: E402
+from rodforce.app.routes import ESTIMATE_BODY, ops, v1  # noqa: E402
 from rodforce.app.service import Service  # noqa: E402
 from rodforce.app.settings import Settings  # noqa: E402
 from rodforce.app.stream import stream  # noqa: E402
@@ -88,6 +88,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         docs_url=None, redoc_url=None,
     )
     app.state.service = svc
+    default_openapi = app.openapi
+
+    def openapi() -> dict:
+        """FastAPI's schema, with ``/v1/estimate``'s body documented as the
+        ``EstimateRequest`` it is validated as (where it is solved: the route reads it
+        as any JSON, which FastAPI would document as an untyped ``Body``)."""
+        if app.openapi_schema is None:
+            default_openapi()["paths"]["/v1/estimate"]["post"].update(ESTIMATE_BODY)
+        return app.openapi_schema
+
+    app.openapi = openapi
     app.include_router(v1)
     app.include_router(examples)
     app.include_router(stream)

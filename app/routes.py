@@ -6,8 +6,9 @@ The landing page ``/``, the viewer, the docs pages and ``/v1/examples`` are in
 from __future__ import annotations
 
 import time
+from typing import Any
 
-from fastapi import APIRouter, Request, Response, Security
+from fastapi import APIRouter, Body, Request, Response, Security
 from fastapi.responses import JSONResponse
 from fastapi.security import APIKeyHeader
 
@@ -62,21 +63,31 @@ def _frames_within_limit(svc: Service, ctx: dict, n: int, noun: str) -> int:
     return n
 
 
+# /v1/estimate's body is read here and validated where it is solved (Service.estimate_body,
+# a worker process): app.main documents it as EstimateRequest all the same.
+ESTIMATE_BODY = {"requestBody": {
+    "content": {"application/json": {"schema": {"$ref": "#/components/schemas/EstimateRequest"}}},
+    "required": True}}
+
+
 @v1.post("/estimate", response_model=EstimateResponse, tags=["estimate"],
          summary="Contact forces of one frame")
-async def estimate(body: EstimateRequest, request: Request) -> Response:
+async def estimate(request: Request, body: Any = Body(...)) -> Response:  # noqa: B008
     """Where the instrument touches the wall and how hard, from one centerline."""
     svc, ctx = _svc(request), _ctx(request)
-    ctx.update(nodes=body.centerline.n_points, frames=1)
+    ctx.update(frames=1)
     svc.require_ready()
-    problem, warnings = svc.prepare(body)
-    out, queue_ms = await svc.solve_one(problem, warnings)
-    ctx.update(queue_ms=round(queue_ms, 2), solve_ms=round(out.solve_ms, 2), method=out.method)
+    out, queue_ms = await svc.solve_one(body)
+    ctx.update(queue_ms=round(queue_ms, 2), solve_ms=round(out.solve_ms, 2))
+    if out.nodes:
+        ctx.update(nodes=out.nodes)
+    if out.method:
+        ctx.update(method=out.method)
     if out.error is not None:
         raise out.error
-    # Already the validated EstimateResponse (app.render): written as it is, not validated
-    # again (response_model documents it).
-    return json_reply(out.response)
+    # Already the validated EstimateResponse as JSON (app.render, written by the worker):
+    # sent as it is (response_model documents it).
+    return json_reply(out.content)
 
 
 @v1.post("/estimate/batch", response_model=BatchResponse, tags=["estimate"],

@@ -26,10 +26,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from prometheus_client import Counter
+from pydantic import ValidationError
 
 from rodforce.app import errors
 from rodforce.app.admission import Waiters
 from rodforce.app.errors import ApiError
+from rodforce.app.jsonio import reply_bytes
 from rodforce.app.metrics import Metrics
 from rodforce.app.pool import PoolClosed, QueueFull, SolverPool, WorkerLost, WorkerStartFailed
 from rodforce.app.render import estimate_response
@@ -50,6 +52,8 @@ class FrameOutcome:
     error: ApiError | None = None
     solve_ms: float = 0.0
     method: str = ""
+    content: bytes | None = None  # the response as JSON (``/v1/estimate``'s worker writes it)
+    nodes: int = 0  # the centerline's points (0 when the request was refused unread)
 
 
 def all_finite(obj) -> bool:
@@ -171,13 +175,12 @@ class Service:
             raise self.worker.error_from(reply.raised)
         return reply.value, queue_ms
 
-    async def solve_one(self, problem: Problem, warnings: list[str]
-                        ) -> tuple[FrameOutcome, float]:
-        """``/v1/estimate``'s solve: ``(outcome, queue_ms)``."""
+    async def solve_one(self, body) -> tuple[FrameOutcome, float]:
+        """``/v1/estimate``'s validation, solve and reply on a worker: ``(outcome,
+        queue_ms)`` (:meth:`estimate_body`)."""
         if not self.in_processes:
-            return await self.run("estimate", self.solve_frame, problem, warnings)
-        value, queue_ms = await self.run_in_worker("estimate", self.worker.solve_frame, problem,
-                                                   warnings)
+            return await self.run("estimate", self.estimate_body, body)
+        value, queue_ms = await self.run_in_worker("estimate", self.worker.solve_body, body)
         return self.worker.outcome_from(value), queue_ms
 
     async def solve_batch(self, body: BatchRequest, request_id: str | None):
@@ -240,6 +243,30 @@ class Service:
                                    max_grid_candidates=s.max_grid_candidates), warnings
 
     # ------------------------------------------------------------ solving (on a worker)
+
+    def estimate_body(self, body) -> FrameOutcome:
+        """``/v1/estimate`` from the request body as read (JSON): validated into an
+        :class:`EstimateRequest` (a 422 worded as FastAPI's own validation of the body
+        would be), the server's limits checked, solved and the reply written as JSON
+        (``content``). Never raises: the outcome carries the error.
+
+        It runs where the solve runs (a worker process): validating 532 points and
+        writing the reply are a quarter of what the service's main process would
+        otherwise spend on a ``known`` frame, and that process is shared by every worker.
+        """
+        try:
+            req = EstimateRequest.model_validate(body, from_attributes=True)
+        except ValidationError as exc:
+            return FrameOutcome(error=errors.invalid(errors.field_errors(exc.errors())))
+        try:
+            problem, warnings = self.prepare(req)
+        except ApiError as exc:
+            return FrameOutcome(error=exc, nodes=req.centerline.n_points)
+        out = self.solve_frame(problem, warnings)
+        out.nodes = req.centerline.n_points
+        if out.response is not None:
+            out.content, out.response = reply_bytes(out.response), None
+        return out
 
     def solve_frame(self, problem: Problem, warnings: list[str], prefix: str = "") -> FrameOutcome:
         """Solve one frame; never raises (the outcome carries the error)."""

@@ -3,11 +3,12 @@
 With ``RODFORCE_WORKER_KIND=processes`` (``rodforce serve``'s default) each solver worker
 is a process (:class:`rodforce.app.pool.SolverPool`). ``/v1/estimate``,
 ``/v1/estimate/batch`` and ``/v1/estimate/sequence`` send their solver work here: the
-entries :func:`solve_frame`, :func:`solve_batch` and :func:`solve_sequence` run the
+entries :func:`solve_body`, :func:`solve_batch` and :func:`solve_sequence` run the
 service's own code (:class:`rodforce.app.service.Service`, built once per process from the
-main process's settings) and return a :class:`Reply` of plain data. Everything else stays
-in the main process: HTTP, JSON, validation of single frames, admission, metrics, the
-logs of requests, readiness.
+main process's settings) and return a :class:`Reply` of plain data; a single frame's
+body is validated here and its reply written as JSON here. Everything else stays in the
+main process: HTTP, reading the JSON, admission, metrics, the logs of requests,
+readiness.
 
 What crosses the boundary must pickle:
 
@@ -45,7 +46,6 @@ from rodforce.app.pool import ProcessSpec  # noqa: E402
 from rodforce.app.schemas import BatchRequest  # noqa: E402
 from rodforce.app.service import FrameOutcome, Service  # noqa: E402
 from rodforce.app.settings import Settings  # noqa: E402
-from rodforce.solver.problem import Problem  # noqa: E402
 
 BOOT = ("import os\n"
         "for v in ('OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS', 'OMP_NUM_THREADS'):\n"
@@ -89,10 +89,10 @@ class Reply:
 
 
 def outcome_from(value: tuple) -> FrameOutcome:
-    """The :class:`FrameOutcome` of :func:`solve_frame`'s value."""
-    response, error, solve_ms, method = value
+    """The :class:`FrameOutcome` of :func:`solve_body`'s value."""
+    response, error, solve_ms, method, content, nodes = value
     return FrameOutcome(response, None if error is None else error_from(error), solve_ms,
-                        method)
+                        method, content, nodes)
 
 
 def process_spec(settings: Settings, example: dict | None) -> ProcessSpec:
@@ -188,16 +188,16 @@ def _call(fn, *args) -> Reply:
     return reply
 
 
-def _frame(svc: WorkerService, problem: Problem, warnings: list[str], prefix: str) -> tuple:
-    out = svc.solve_frame(problem, warnings, prefix)
+def _state(out: FrameOutcome) -> tuple:
     return (out.response, None if out.error is None else error_state(out.error),
-            out.solve_ms, out.method)
+            out.solve_ms, out.method, out.content, out.nodes)
 
 
-def solve_frame(problem: Problem, warnings: list[str], prefix: str = "") -> Reply:
-    """``Service.solve_frame`` here; the value is ``(response, error state, solve_ms,
-    method)`` (:func:`outcome_from` makes it the :class:`FrameOutcome`)."""
-    return _call(_frame, problem, warnings, prefix)
+def solve_body(body) -> Reply:
+    """``Service.estimate_body`` here (``/v1/estimate``: the body as read, validated
+    here); the value is ``(response, error state, solve_ms, method, content, nodes)``
+    (:func:`outcome_from` makes it the :class:`FrameOutcome`)."""
+    return _call(lambda svc, b: _state(svc.estimate_body(b)), body)
 
 
 def solve_batch(body: BatchRequest, request_id: str | None) -> Reply:
