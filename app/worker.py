@@ -188,7 +188,8 @@ def _call(fn, *args) -> Reply:
     return reply
 
 
-def _state(out: FrameOutcome) -> tuple:
+def outcome_state(out: FrameOutcome) -> tuple:
+    """What crosses back for a frame's outcome (:func:`outcome_from` reads it)."""
     return (out.response, None if out.error is None else error_state(out.error),
             out.solve_ms, out.method, out.content, out.nodes)
 
@@ -197,7 +198,7 @@ def solve_body(body) -> Reply:
     """``Service.estimate_body`` here (``/v1/estimate``: the body as read, validated
     here); the value is ``(response, error state, solve_ms, method, content, nodes)``
     (:func:`outcome_from` makes it the :class:`FrameOutcome`)."""
-    return _call(lambda svc, b: _state(svc.estimate_body(b)), body)
+    return _call(lambda svc, b: outcome_state(svc.estimate_body(b)), body)
 
 
 def solve_batch(body: BatchRequest, request_id: str | None) -> Reply:

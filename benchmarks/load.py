@@ -485,11 +485,10 @@ def flat(samples: list[int]) -> tuple[bool, str]:
 
 def main_breakdown(bodies, mix: str, n: int = 40) -> dict[str, float]:
     """What the main process does per frame of ``mix`` besides HTTP, timed here on the
-    same bodies (ms each): reading the JSON, validating the request, preparing the
-    problem, pickling it to a worker and the worker's reply back, writing the reply."""
+    same bodies (ms each): reading the JSON, pickling the body to a worker and the
+    worker's reply (its JSON) back; and, to take it out of the app's time, validating the
+    request, which the worker does."""
     import logging
-
-    import orjson
 
     from rodforce.app import worker
     from rodforce.app.jsonio import loads
@@ -511,20 +510,15 @@ def main_breakdown(bodies, mix: str, n: int = 40) -> dict[str, float]:
         return out, float(np.median(times))
 
     objs, t_parse = each(loads, raws)
-    reqs, t_validate = each(EstimateRequest.model_validate, objs)
-    prepared, t_prepare = each(svc.prepare, reqs)
-    _, t_send = each(lambda pw: pickle.loads(pickle.dumps((worker.solve_frame, pw))),
-                     prepared)
-    outs = [svc.solve_frame(*pw) for pw in prepared[:8]]
-    replies = [worker.Reply(value=(o.response, None, o.solve_ms, o.method),
-                            frames=[("estimate", "ok", 1)],
+    _, t_validate = each(EstimateRequest.model_validate, objs)
+    _, t_send = each(lambda b: pickle.loads(pickle.dumps((worker.solve_body, b))), objs)
+    outs = [svc.estimate_body(b) for b in objs[:8]]
+    replies = [worker.Reply(value=worker.outcome_state(o), frames=[("estimate", "ok", 1)],
                             solves=[("estimate", o.method, o.solve_ms / 1e3)]) for o in outs]
     _, t_back = each(lambda r: pickle.loads(pickle.dumps(r)), replies)
-    _, t_write = each(lambda o: orjson.dumps(o.response), outs)
     svc.pool.shutdown()
-    return {"read JSON": t_parse, "validate": t_validate, "prepare": t_prepare,
-            "frame to worker (pickle)": t_send, "reply back (pickle)": t_back,
-            "write JSON": t_write}
+    return {"read JSON": t_parse, "validate": t_validate,
+            "body to worker (pickle)": t_send, "reply back (pickle)": t_back}
 
 
 def ceiling(t: Totals, n: int, cores: float) -> float:
@@ -588,9 +582,10 @@ def compare(counts: list[int], mixes: list[str], frames: int, timeout: float,
                   f"the clients sharing the cores: {ceiling(t, top, 2.0):.2f} x on 2 free "
                   "cores (an estimate: the CPU per frame moves with the load).")
         print()
-    print("CPU per answered frame: main = the server's process (HTTP, JSON, validation, "
-          "handing the frame to a worker and back; with threads also the solves); workers "
-          "= its worker processes (the solve, the reply rendered); clients = this "
+    print("CPU per answered frame: main = the server's process (HTTP, reading the JSON, "
+          "handing the body to a worker and back; with threads also the solves); workers "
+          "= its worker processes (validating the body, the solve, the reply rendered and "
+          "written as JSON); clients = this "
           "benchmark's threads, on the same cores.")
     print()
     print(f"Where the main process's CPU per frame goes with {top} worker processes "
@@ -599,19 +594,19 @@ def compare(counts: list[int], mixes: list[str], frames: int, timeout: float,
     hand = handover_ms()
     for mix in mixes:
         parts = main_breakdown(bodies, mix)
-        app = asgi_ms(bodies[mix][0], 422, {"workers": 1, "max_nodes": 100})
+        # The app's time on a frame the worker refuses (MAX_NODES, after validating it),
+        # without the validation: the worker's part since /v1/estimate validates there.
+        app = asgi_ms(bodies[mix][0], 422, {"workers": 1, "max_nodes": 100}) - parts["validate"]
         measured = totals[("processes", top), mix]
         cpu = measured.cpu_main / max(measured.ok, 1) * 1e3
-        known = (app + parts["prepare"] + parts["frame to worker (pickle)"]
-                 + parts["reply back (pickle)"] + parts["write JSON"] + hand)
-        print(f"- `{mix}`: {cpu:.2f} measured. The app up to the solve {app:.2f} (ASGI: "
+        known = app + parts["body to worker (pickle)"] + parts["reply back (pickle)"] + hand
+        print(f"- `{mix}`: {cpu:.2f} measured. The app around the solve {app:.2f} (ASGI: "
               f"routing, the middleware's request log and metrics, reading the JSON "
-              f"{parts['read JSON']:.2f}, validating it {parts['validate']:.2f}; timed on "
-              "a frame refused by MAX_NODES right after validation); the problem "
-              f"{parts['prepare']:.2f}; pickling the frame "
-              f"{parts['frame to worker (pickle)']:.2f} and the worker's reply "
+              f"{parts['read JSON']:.2f}; timed on a frame refused by MAX_NODES, less "
+              f"validating it, {parts['validate']:.2f}, which the worker does); pickling the "
+              f"body {parts['body to worker (pickle)']:.2f} and the worker's reply "
               f"{parts['reply back (pickle)']:.2f}; handing a job to a worker process and "
-              f"back {hand:.2f} (a trivial job); writing the reply {parts['write JSON']:.2f}. "
+              f"back {hand:.2f} (a trivial job). "
               f"Sum {known:.2f}; the rest, {cpu - known:.2f}, is uvicorn (parsing, the "
               "socket) and what running on shared, busy cores adds to every step.")
     print()
