@@ -159,10 +159,11 @@ def logged_requests(log: Path) -> dict[str, dict]:
 def overhead_split(res: dict, inproc: list[float], log: Path) -> dict[str, float] | None:
     """Medians over the paired frames of where the HTTP overhead goes (ms): outside the
     server process's app (client, network, uvicorn: client time minus the logged
-    duration), in the main process (the logged duration minus queue and solve: JSON,
-    validation, routing, the hand-over to the worker and back, writing the reply) and in
-    the worker around the solve (its logged solve time minus the in-process one: the
-    reply's rendering, and any difference of the process itself)."""
+    duration), the app outside the solve (the logged duration minus queue and solve:
+    routing and reading the JSON in the main process, the hand-over to the worker and
+    back, validating the body and writing the reply's JSON in the worker) and the worker
+    around the solve (its logged solve time minus the in-process one: the reply's
+    rendering, and any difference of the process itself)."""
     logged = logged_requests(log)
     rows = []
     for rid, client_ms, own_ms in zip(res["ids"], res["client_ms"], inproc, strict=True):
@@ -401,8 +402,10 @@ def main(argv: list[str] | None = None) -> int:
             if (sp := res.get("split")) is not None:
                 print(f"Where it goes (medians over {sp['frames']} frames): outside the "
                       f"server's app (client, loopback, uvicorn) {sp['outside']:.2f} ms; "
-                      f"the main process's app (JSON, validation, routing, the hand-over "
-                      f"to the worker process and back, the reply) {sp['main']:.2f} ms; "
+                      f"the app outside the solve (the main process: routing, reading "
+                      f"the JSON, the hand-over to the worker process and back; the "
+                      f"worker: validating the body, writing the reply's JSON) "
+                      f"{sp['main']:.2f} ms; "
                       f"the worker around the solve (rendering the reply) "
                       f"{sp['worker']:.2f} ms. The main process's CPU: "
                       f"{res['cpu_ms_per_frame']:.2f} ms a request.")
