@@ -147,8 +147,9 @@ def solve(case: Case, points: np.ndarray, s_true: np.ndarray, method: str,
                        identifiable=[f.identifiable for f in res.forces])
 
 
-def pooled_models(cases: list[SplitCase], frames: dict) -> dict[int, dict]:
-    """Per row, the error model pooled over its frames' global-search answers."""
+def _by_row(cases: list[SplitCase], frames: dict, item) -> dict[int, list]:
+    """Per row, ``item(case, points, shift_mm)`` of each of its frames under its error
+    (frames drawn once into ``frames``, keyed by family and seed)."""
     by_row: dict[int, list] = defaultdict(list)
     for sc in cases:
         key = (sc.family, sc.frame_seed)
@@ -157,7 +158,14 @@ def pooled_models(cases: list[SplitCase], frames: dict) -> dict[int, dict]:
         case = frames[key]
         real = realize(sc.model, case.points_mm, case.sim.s_mm, sc.rng())
         if real is not None:
-            by_row[sc.row].append(problem_from_case(case, real[0], method="global"))
+            by_row[sc.row].append(item(case, *real))
+    return by_row
+
+
+def pooled_models(cases: list[SplitCase], frames: dict) -> dict[int, dict]:
+    """Per row, the error model pooled over its frames' global-search answers."""
+    by_row = _by_row(cases, frames,
+                     lambda case, pts, _shift: problem_from_case(case, pts, method="global"))
     out = {}
     for row, problems in by_row.items():
         try:
@@ -183,15 +191,7 @@ def oracle_models(cases: list[SplitCase], frames: dict,
                   fitted: dict | None = None) -> dict[int, dict]:
     """Per row, the error model pooled by REML over its frames' true errors
     (:func:`true_error`); ``fitted`` (if given) gets each row's :class:`NoiseModel`."""
-    by_row: dict[int, list] = defaultdict(list)
-    for sc in cases:
-        key = (sc.family, sc.frame_seed)
-        if key not in frames:
-            frames[key] = sc.frame()
-        case = frames[key]
-        real = realize(sc.model, case.points_mm, case.sim.s_mm, sc.rng())
-        if real is not None:
-            by_row[sc.row].append(true_error(case, *real))
+    by_row = _by_row(cases, frames, true_error)
     out = {}
     for row, evidence in by_row.items():
         model = pooled_noise(evidence)
