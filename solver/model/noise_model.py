@@ -36,12 +36,12 @@ the kernel, the fixed effects being the anchor's nuisance columns and the column
 forces a first fit found (so force-free stretches keep their rest shape and the error
 has no part in the forces' own columns). σ_w² is profiled out in closed form; ρ and ℓ
 are searched on a grid (:data:`RHO_GRID`, :data:`LENGTH_GRID_MM`), then refined jointly
-in (log ℓ, log ρ) from the grid's minimum (:func:`joint_minimum`): σ_c and ℓ trade
-along a ridge of the likelihood, so a parabola in each one at the other's grid value
-stops short of the minimum (on pooled frames of a 0.1 mm, ℓ 42 mm error it gave σ_c 0.084
-and ℓ 36 mm, −2 log L 12–26 above the joint minimum at 0.100 and 42 mm). The correlated
-part is kept only when the REML likelihood-ratio statistic against white noise exceeds
-:data:`LR_THRESHOLD`.
+from the grid's minimum (:func:`joint_minimum`: ρ profiled out at each ℓ, a scalar search
+in log ℓ). σ_c and ℓ trade along a ridge of the likelihood, so a parabola in each one at
+the other's grid value stops short of the minimum (on pooled frames of a 0.1 mm, ℓ 42 mm
+error it gave σ_c 0.084 and ℓ 36 mm, −2 log L 12–26 above the joint minimum at 0.100 and
+42 mm). The correlated part is kept only when the REML likelihood-ratio statistic against
+white noise exceeds :data:`LR_THRESHOLD`.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import minimize_scalar
 from scipy.special import gammaln
 
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
@@ -263,40 +263,61 @@ def grid_minimum(vals: np.ndarray) -> tuple[float, int, int, float, float]:
             parabola_log(RHO_GRID[1:], vals[i, 1:], j - 1))
 
 
-def reml_at(basis: SineBasis, kernel: str, mo: Moments, ell: float, rho: float) -> float:
-    """−2 log L_R (σ_w² profiled) at one (kernel, ℓ, ρ); the factor at ``ell`` not
-    cached."""
-    return float(profiles(basis, kernel, ell, mo, np.array([rho]), cache=False)[0][0])
+def reml_at(basis: SineBasis, kernel: str, mo: Moments, ell: float, rho):
+    """−2 log L_R (σ_w² profiled) at one (kernel, ℓ) for ``rho`` (a float, or an array
+    of ratios, all at the cost of one); the factor at ``ell`` not cached."""
+    vals = profiles(basis, kernel, ell, mo, np.atleast_1d(np.asarray(rho, float)),
+                    cache=False)[0]
+    return vals if np.ndim(rho) else float(vals[0])
 
 
-def joint_minimum(objective: Callable[[float, float], float], vals: np.ndarray
+FINE_RHO = 33
+"""Ratios tried between the two coarse neighbours of a length's best ρ (1 % apart)."""
+
+
+def joint_minimum(objective: Callable[[float, np.ndarray], np.ndarray], vals: np.ndarray
                   ) -> tuple[float, float, float]:
-    """The correlated minimum of −2 log L_R over (ℓ, ρ), searched jointly: from the
-    minimum of its (:data:`LENGTH_GRID_MM`, :data:`RHO_GRID`) table ``vals``, Nelder–Mead
-    in (log ℓ, log ρ) on ``objective(ℓ, ρ)`` within the grids' ranges. Returns
-    ``(value, ℓ, ρ)``; the grid's point when the search does not go below it."""
+    """The correlated minimum of −2 log L_R over (ℓ, ρ), from the minimum of its
+    (:data:`LENGTH_GRID_MM`, :data:`RHO_GRID`) table ``vals``: ρ profiled out at each ℓ
+    (``objective(ℓ, ratios)``, every ratio at the cost of one: the kernel's factor at ℓ
+    is the expensive part), then a bounded scalar search in log ℓ between the grid
+    minimum's neighbours (moved a cell outwards while the optimum sits on an end).
+    Returns ``(value, ℓ, ρ)``; the grid's point when the search does not go below it.
+
+    σ_c and ℓ trade along a ridge of the likelihood, so ρ must follow ℓ: refined one
+    at a time, each at the other's grid value, the two stop short of the minimum."""
     value, i, j, _, _ = grid_minimum(vals)
-    x0 = np.log([LENGTH_GRID_MM[i], RHO_GRID[j]])
+    grid_point = (value, float(LENGTH_GRID_MM[i]), float(RHO_GRID[j]))
     if not np.isfinite(value):
-        return value, float(LENGTH_GRID_MM[i]), float(RHO_GRID[j])
-    steps = 0.5 * np.array([np.log(LENGTH_GRID_MM[1] / LENGTH_GRID_MM[0]),
-                            np.log(RHO_GRID[2] / RHO_GRID[1])])
-    lo = np.log([LENGTH_GRID_MM[0], RHO_GRID[1]])
-    hi = np.log([LENGTH_GRID_MM[-1], RHO_GRID[-1]])
-    # first simplex: half a step up each axis (down at the grid's upper end)
-    up = np.where(x0 + steps <= hi, steps, -steps)
-    simplex = np.array([x0, x0 + [up[0], 0.0], x0 + [0.0, up[1]]])
+        return grid_point
+    coarse = RHO_GRID[1:]
+    best: dict[float, tuple[float, float]] = {}
 
-    def f(x: np.ndarray) -> float:
-        v = objective(float(np.exp(x[0])), float(np.exp(x[1])))
-        return v if np.isfinite(v) else 1e300
+    def profile(log_ell: float) -> float:
+        ell = float(np.exp(log_ell))
+        v = np.asarray(objective(ell, coarse), float)
+        k = int(np.argmin(v))
+        fine = np.geomspace(coarse[max(k - 1, 0)], coarse[min(k + 1, len(coarse) - 1)],
+                            FINE_RHO)
+        vf = np.asarray(objective(ell, fine), float)
+        m = int(np.argmin(vf))
+        best[log_ell] = (float(vf[m]), float(fine[m]))
+        return float(vf[m]) if np.isfinite(vf[m]) else 1e300
 
-    res = minimize(f, x0, method="Nelder-Mead", bounds=list(zip(lo, hi, strict=True)),
-                   options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-3,
-                            "maxiter": 400})
-    if not res.fun < value:
-        return value, float(LENGTH_GRID_MM[i]), float(RHO_GRID[j])
-    return float(res.fun), float(np.exp(res.x[0])), float(np.exp(res.x[1]))
+    logs = np.log(LENGTH_GRID_MM)
+    lo, hi = max(i - 1, 0), min(i + 1, len(logs) - 1)
+    for _ in range(len(logs)):
+        res = minimize_scalar(profile, bounds=(logs[lo], logs[hi]), method="bounded",
+                              options={"xatol": 2e-3})
+        at_lo = res.x - logs[lo] < 5e-3 and lo > 0
+        at_hi = logs[hi] - res.x < 5e-3 and hi < len(logs) - 1
+        if not (at_lo or at_hi):
+            break
+        lo, hi = (lo - 1, lo + 1) if at_lo else (hi - 1, hi + 1)
+    found, rho = best[res.x] if res.x in best else (profile(res.x), best[res.x][1])
+    if not found < value:
+        return grid_point
+    return found, float(np.exp(res.x)), rho
 
 
 def subsets(k: int) -> list[tuple[int, ...]]:
@@ -403,7 +424,7 @@ def _reml_fit(basis: SineBasis, mo: Moments, R: np.ndarray, X: np.ndarray) -> No
     """REML of (kernel, ℓ, ρ, σ_w): each kernel's grid minimum refined jointly in
     (log ℓ, log ρ) (:func:`joint_minimum`), the kernel of the lower one kept."""
     tables = {k: profile_grid(basis, k, mo) for k in ESTIMATED_KERNELS}
-    fits = {k: joint_minimum(lambda ell, rho, k=k: reml_at(basis, k, mo, ell, rho), v)
+    fits = {k: joint_minimum(lambda ell, rhos, k=k: reml_at(basis, k, mo, ell, rhos), v)
             for k, v in tables.items()}
     kernel = min(fits, key=lambda k: fits[k][0])
     value, ell, rho = fits[kernel]

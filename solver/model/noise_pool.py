@@ -98,8 +98,9 @@ class FrameEvidence:
             self._reml[key] = profile_grid(self.basis, kernel, self.effects.moments(self.keep))
         return self._reml[key]
 
-    def reml_at(self, kernel: str, ell: float, rho: float) -> float:
-        """−2 log L_R at one (kernel, ℓ, ρ) on the current support."""
+    def reml_at(self, kernel: str, ell: float, rho):
+        """−2 log L_R at one (kernel, ℓ) and ``rho`` (a float or an array) on the current
+        support."""
         return reml_at(self.basis, kernel, self.effects.moments(self.keep), ell, rho)
 
     def choose_support(self, kernel: str, ell: float, rho: float) -> None:
@@ -125,8 +126,8 @@ def pooled_noise(frames: list[FrameEvidence], rounds: int = ROUNDS) -> NoiseMode
     best = None
     for r in range(rounds):
         totals = {k: sum(f.reml(k) for f in frames) for k in ESTIMATED_KERNELS}
-        fits = {k: joint_minimum(lambda ell, rho, k=k: sum(f.reml_at(k, ell, rho)
-                                                           for f in frames), v)
+        fits = {k: joint_minimum(lambda ell, rhos, k=k: sum(f.reml_at(k, ell, rhos)
+                                                            for f in frames), v)
                 for k, v in totals.items()}
         kernel = min(fits, key=lambda k: fits[k][0])
         value, ell, rho = fits[kernel]
