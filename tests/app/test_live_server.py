@@ -78,6 +78,11 @@ def server(tmp_path_factory):
                                                                        "frame_known.json"),
            "RODFORCE_API_KEY": KEY, "RODFORCE_WORKERS": "2", "PYTHONDONTWRITEBYTECODE": "1",
            "MPLCONFIGDIR": str(logs / "mpl")}
+    # As the image's build does: the kernels compiled into the image's NUMBA_CACHE_DIR
+    # first, so that the server's processes load them instead of each compiling them
+    # while the readiness wait runs (a fresh checkout's cache there is cold).
+    subprocess.run([str(Path(sys.executable).parent / "rodforce"), "compile"], env=env,
+                   cwd=cwd, check=True, timeout=900, capture_output=True)
     with live_server(_entry_argv, env, cwd, logs) as srv:
         assert _get(srv.port, "/readyz", timeout=5)[0] == 200, \
             (logs / "stderr").read_text()[-3000:]
