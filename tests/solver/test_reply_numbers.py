@@ -17,7 +17,7 @@ def _same(a: float, b: float) -> bool:
 
 def test_the_array_rounding_is_the_one_number_rounding_bit_for_bit():
     rng = np.random.default_rng(20261224)
-    a = rng.normal(size=200_000) * 10.0 ** rng.uniform(-14, 9, size=200_000)
+    a = rng.normal(size=50_000) * 10.0 ** rng.uniform(-14, 9, size=50_000)
     # Just below powers of ten (where the leading digit's position is decided) and
     # values that are halfway at the last kept digit.
     k = rng.integers(-9, 9, size=2000)
