@@ -109,6 +109,7 @@ class SineBasis:
         self.phi = np.sin(np.outer(x, self.omega)) / np.sqrt(self.half)  # (n, m)
         self.gram = self.phi.T @ self.phi
         self._factors: dict = {}
+        self._last: tuple | None = None  # the latest factor not cached: (key, factor)
 
     def rank(self, kernel: str, ell: float) -> int:
         """Frequencies kept for ``kernel`` at ``ell``: S above :data:`SPECTRUM_CUT` of S(0)."""
@@ -120,12 +121,15 @@ class SineBasis:
                ) -> tuple[np.ndarray, np.ndarray]:
         """``(C, D²)`` with ``K_ℓ ≈ (Φ C)(D²)(Φ C)ᵀ`` and ``Φ C`` orthonormal: C (m, r)
         maps the basis to the kernel's orthonormal eigenvectors, D² (r,) their variances.
-        Cached per (kernel, ℓ) unless ``cache`` is false (a continuous search's lengths)."""
+        Cached per (kernel, ℓ) unless ``cache`` is false (a continuous search's lengths:
+        then only the latest is kept, for the next call at the same length)."""
         key = (kernel, float(ell))
         if key in self._factors:
             return self._factors[key]
         if not cache:
-            return self._factor(kernel, float(ell))
+            if self._last is None or self._last[0] != key:
+                self._last = (key, self._factor(kernel, float(ell)))
+            return self._last[1]
         self._factors[key] = self._factor(kernel, float(ell))
         return self._factors[key]
 
@@ -314,7 +318,9 @@ def joint_minimum(objective: Callable[[float, np.ndarray], np.ndarray], vals: np
         if not (at_lo or at_hi):
             break
         lo, hi = (lo - 1, lo + 1) if at_lo else (hi - 1, hi + 1)
-    found, rho = best[res.x] if res.x in best else (profile(res.x), best[res.x][1])
+    if res.x not in best:
+        profile(res.x)
+    found, rho = best[res.x]
     if not found < value:
         return grid_point
     return found, float(np.exp(res.x)), rho
