@@ -123,22 +123,27 @@ class Server:
         self._logdir.cleanup()
 
 
-def request(conn: http.client.HTTPConnection, method: str, path: str,
-            body: bytes | None = None) -> tuple[int, bytes]:
-    """One request on a kept-alive connection: (status, body)."""
+def _response(conn: http.client.HTTPConnection, method: str, path: str,
+              body: bytes | None) -> tuple[http.client.HTTPResponse, bytes]:
+    """One request on a kept-alive connection: the response, and its body read."""
     headers = {"Content-Type": "application/json"} if body is not None else {}
     conn.request(method, path, body=body, headers=headers)
     r = conn.getresponse()
-    return r.status, r.read()
+    return r, r.read()
+
+
+def request(conn: http.client.HTTPConnection, method: str, path: str,
+            body: bytes | None = None) -> tuple[int, bytes]:
+    """One request on a kept-alive connection: (status, body)."""
+    r, content = _response(conn, method, path, body)
+    return r.status, content
 
 
 def request_id(conn: http.client.HTTPConnection, path: str, body: bytes
                ) -> tuple[int, str | None]:
     """One POST on a kept-alive connection: (status, the reply's ``X-Request-ID``), which
     names the request's line in the server's log."""
-    conn.request("POST", path, body=body, headers={"Content-Type": "application/json"})
-    r = conn.getresponse()
-    r.read()
+    r, _ = _response(conn, "POST", path, body)
     return r.status, r.getheader("x-request-id")
 
 
@@ -166,7 +171,7 @@ def overhead_split(res: dict, inproc: list[float], log: Path) -> dict[str, float
     rendering, and any difference of the process itself)."""
     logged = logged_requests(log)
     rows = []
-    for rid, client_ms, own_ms in zip(res["ids"], res["client_ms"], inproc, strict=True):
+    for rid, client_ms, own_ms in zip(res["ids"], res["latency_ms"], inproc, strict=True):
         rec = logged.get(rid or "")
         if rec is None or "solve_ms" not in rec:
             continue
@@ -301,8 +306,7 @@ def run_paired(server: Server, bodies: list[bytes], problems: list) -> tuple[dic
     lat: list[float] = []
     inproc: list[float] = []
     paired: list[float] = []  # HTTP minus in-process, frame by frame
-    ids: list[str | None] = []  # the 200s' request ids and client times, for the split
-    client_ms: list[float] = []
+    ids: list[str | None] = []  # the 200s' request ids, for the split
     statuses: dict[int, int] = {}
     busy, c0 = 0.0, cpu_s(server.pid)
     for body, problem in zip(bodies, problems, strict=True):
@@ -317,12 +321,11 @@ def run_paired(server: Server, bodies: list[bytes], problems: list) -> tuple[dic
             lat.append(dt * 1e3)
             paired.append(dt * 1e3 - own)
             ids.append(rid)
-            client_ms.append(dt * 1e3)
     conn.close()
+    cpu = cpu_s(server.pid) - c0
     res = {"latency_ms": lat, "statuses": statuses, "wall_s": busy, "paired_ms": paired,
-           "fps": statuses.get(200, 0) / busy, "cpu": (cpu_s(server.pid) - c0) / busy,
-           "ids": ids, "client_ms": client_ms,
-           "cpu_ms_per_frame": (cpu_s(server.pid) - c0) * 1e3 / max(len(lat), 1)}
+           "fps": statuses.get(200, 0) / busy, "cpu": cpu / busy, "ids": ids,
+           "cpu_ms_per_frame": cpu * 1e3 / max(len(lat), 1)}
     return res, inproc
 
 
