@@ -257,7 +257,7 @@ class Service:
         try:
             req = EstimateRequest.model_validate(body, from_attributes=True)
         except ValidationError as exc:
-            return FrameOutcome(error=errors.invalid(errors.field_errors(exc.errors())))
+            return FrameOutcome(error=errors.frame_error(exc, ""))
         try:
             problem, warnings = self.prepare(req)
         except ApiError as exc:
