@@ -55,6 +55,7 @@ PROBE_FROM = 1024
 """Open supports after the refined bounds from which the :data:`PROBE` lowest are solved
 before the dual bounds."""
 PROBE = 32
+"""Supports solved exactly first, the lowest refined lower bounds (:data:`PROBE_FROM`)."""
 DUAL_PROBE = 4096
 """Open supports the common-multiplier bound is tried on before the rest."""
 COMMON_KEPT_MAX = 0.5
