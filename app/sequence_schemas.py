@@ -29,9 +29,13 @@ class Tracking(Strict):
     max_drift_mm_per_frame: Finite = Field(
         2.0, ge=0, le=50, description="How far a contact may move along the wire between "
         "consecutive frames (mm)")
+    pool_magnitudes: StrictBool = Field(
+        True, description="Pool each contact's magnitude along the frames it is present in "
+        "(a straight line in time, as its position); false: each frame's own fit")
 
     def to_solver(self) -> SolverTracking:
-        return SolverTracking(self.window_frames, self.causal, self.max_drift_mm_per_frame)
+        return SolverTracking(self.window_frames, self.causal, self.max_drift_mm_per_frame,
+                              self.pool_magnitudes)
 
 
 class SequenceFrame(Strict):

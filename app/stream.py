@@ -393,7 +393,8 @@ class Stream:
         await self._send({
             "type": "ready", "stream_id": self.rid,
             "tracking": {"window_frames": tr.window_frames, "causal": True,
-                         "max_drift_mm_per_frame": tr.max_drift_mm_per_frame},
+                         "max_drift_mm_per_frame": tr.max_drift_mm_per_frame,
+                         "pool_magnitudes": tr.pool_magnitudes},
             "limits": {"max_frames": self.max_frames, "max_message_bytes": self.max_bytes,
                        "idle_s": self.idle_s},
             "warnings": warnings})

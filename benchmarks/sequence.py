@@ -54,7 +54,7 @@ from rodforce.solver.evaluation.kalman import (  # noqa: E402
 from rodforce.solver.evaluation.sequences import SCENARIOS, make_sequences  # noqa: E402
 
 STEADY = ("held_pushed", "weak_third", "close_pair", "soft_tip", "3d")
-MODES = ("single", "kalman", "sequence", "causal", "known")
+MODES = ("single", "kalman", "sequence", "sequence_own", "causal", "known")
 
 
 def _client():
@@ -136,9 +136,10 @@ def run_modes(client, req: dict, true_positions: list, kalman: KalmanParams = DE
         frames = [{**fr, "centerline": {**fr["centerline"],
                                         "error_model": {"kernel": "estimate"}}}
                   for fr in frames]
-    for mode, causal in (("sequence", False), ("causal", True)):
+    for mode, causal, pool in (("sequence", False, True), ("sequence_own", False, False),
+                               ("causal", True, True)):
         body = {**shared, "frames": frames,
-                "tracking": {"window_frames": 8, "causal": causal}}
+                "tracking": {"window_frames": 8, "causal": causal, "pool_magnitudes": pool}}
         r = client.post("/v1/estimate/sequence", json=body)
         if r.status_code != 200:
             raise RuntimeError(f"{mode}: HTTP {r.status_code}: {r.text[:300]}")

@@ -5,7 +5,8 @@ Both run the solver's :class:`~rodforce.solver.methods.sequence_runner.SequenceR
 which also serves ``POST /v1/estimate/sequence`` (what :func:`track` gives) and
 ``/v1/stream`` (what :meth:`Tracker.push` gives). The settings are
 :func:`rodforce.estimate`'s keyword arguments plus ``tracking={"window_frames": 8,
-"causal": False, "max_drift_mm_per_frame": 2.0}`` as in the request.
+"causal": False, "max_drift_mm_per_frame": 2.0, "pool_magnitudes": True}`` as in the
+request.
 
 With known positions, a sequence's point order is checked once rather than on every
 frame: the other order is fitted on the first frame and again only for a frame that
@@ -170,7 +171,8 @@ def track(frames: Sequence[Any], bending_stiffness_Nmm2: float | Sequence[Sequen
     bending_stiffness_Nmm2 : float or array_like (m, 2)
         EI in N·mm² (or ``[s_mm, EI]`` rows), as in :func:`rodforce.estimate`.
     tracking : dict, optional
-        ``window_frames`` (8), ``causal`` (False), ``max_drift_mm_per_frame`` (2.0).
+        ``window_frames`` (8), ``causal`` (False), ``max_drift_mm_per_frame`` (2.0),
+        ``pool_magnitudes`` (True).
     known_positions_mm, rest_points_mm, **settings
         As :func:`rodforce.estimate` takes them (``contacts``, ``friction``, ``anchor``,
         ``method``, ``time_limit_ms`` (per frame), ...).

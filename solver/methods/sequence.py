@@ -23,12 +23,14 @@ b (f − t)``, ``|b|`` at most the drift bound, is fitted to those positions wei
 their Fisher information; the forces of frame ``t`` are its own constrained fit at
 ``a``, and their 95 % intervals profile the position out with the other frames'
 information on it added (a prior centred on the trajectory fitted without frame ``t``):
-the intervals are the pooled data's.
+the intervals are the pooled data's. Each magnitude is then pooled along the span too,
+by the same straight-line fit over the span frames' own magnitudes
+(:mod:`rodforce.solver.methods.sequence_magnitudes`; ``Tracking.pool_magnitudes``).
 
 What is proven (``solver.certificate``): the window paths of up to two forces are the
 exact optimum over grid supports with the drift bound (friction relaxed, as the
 single-frame search's bound does); a third force is the best given the pair's path; the
-spans are exact given the paths. Magnitudes are per frame.
+spans are exact given the paths.
 
 Running it over a recording or a stream, and the track ids:
 :mod:`rodforce.solver.methods.sequence_runner`.
@@ -38,17 +40,22 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.stats import chi2
 
 from rodforce.errors import InputError
 from rodforce.solver.fit.support_fit import fit_support
-from rodforce.solver.methods.common import point_noise_mm, result_from_fit
+from rodforce.solver.methods.common import (
+    identifiability_notes,
+    point_noise_mm,
+    result_from_fit,
+)
 from rodforce.solver.methods.global_search import no_force_result
 from rodforce.solver.methods.input_checks import output_notes
 from rodforce.solver.methods.sequence_frames import FrameData
+from rodforce.solver.methods.sequence_magnitudes import MagnitudeTrack, pooled_force
 from rodforce.solver.problem import Result
 from rodforce.solver.search.window import best_path, best_span, best_track_path
 
@@ -97,11 +104,15 @@ class Tracking:
         Only the current and earlier frames (a live stream) instead of a centred window.
     max_drift_mm_per_frame : float
         How far a contact may move along the wire between consecutive frames (mm).
+    pool_magnitudes : bool
+        Pool each contact's magnitude along its span
+        (:mod:`rodforce.solver.methods.sequence_magnitudes`); False: each frame's own.
     """
 
     window_frames: int = 8
     causal: bool = False
     max_drift_mm_per_frame: float = 2.0
+    pool_magnitudes: bool = True
 
     def validate(self) -> None:
         w = self.window_frames
@@ -112,6 +123,9 @@ class Tracking:
         if not (math.isfinite(v) and 0 <= v <= 50):
             raise InputError("tracking.max_drift_mm_per_frame",
                              f"must be a number from 0 to 50 mm, got {v!r}")
+        if not isinstance(self.pool_magnitudes, bool):
+            raise InputError("tracking.pool_magnitudes",
+                             f"must be true or false, got {self.pool_magnitudes!r}")
 
 
 @dataclass
@@ -289,8 +303,9 @@ def _without(fd: FrameData, support: np.ndarray, k: int) -> float:
 
 
 def _trajectory(frames_f: np.ndarray, s: np.ndarray, w: np.ndarray, t: int,
-                drift: float) -> tuple[float, float]:
-    """Weighted straight-line fit ``s = a + b (f − t)``, ``|b| ≤ drift``: ``(a, var a)``.
+                drift: float) -> tuple[float, float, float]:
+    """Weighted straight-line fit ``s = a + b (f − t)``, ``|b| ≤ drift``: ``(a, var a,
+    b)``.
 
     ``var a`` is scaled by the Birge ratio ``max(1, χ²/dof)`` of the fit: the frames'
     positions scatter more than their noise says when the errors are not independent
@@ -302,10 +317,10 @@ def _trajectory(frames_f: np.ndarray, s: np.ndarray, w: np.ndarray, t: int,
     """
     x = frames_f - t
     if len(s) == 0 or np.sum(w) <= 0:
-        return np.nan, np.inf
+        return np.nan, np.inf, 0.0
     if len(s) < 3 or np.sum(w * x**2) <= 0:
         a = float(np.sum(w * s) / np.sum(w))
-        return a, _birge(s - a, w, 1) / float(np.sum(w))
+        return a, _birge(s - a, w, 1) / float(np.sum(w)), 0.0
     P = np.array([[np.sum(w), np.sum(w * x)], [np.sum(w * x), np.sum(w * x**2)]])
     a, b = np.linalg.solve(P, [np.sum(w * s), np.sum(w * x * s)])
     var = float(np.linalg.inv(P)[0, 0])
@@ -313,7 +328,7 @@ def _trajectory(frames_f: np.ndarray, s: np.ndarray, w: np.ndarray, t: int,
         b = math.copysign(drift, b)
         a = float(np.sum(w * (s - b * x)) / np.sum(w))
         var = 1.0 / float(np.sum(w))
-    return float(a), var * _birge(s - a - b * x, w, 2)
+    return float(a), var * _birge(s - a - b * x, w, 2), float(b)
 
 
 def _birge(residual: np.ndarray, w: np.ndarray, params: int) -> float:
@@ -333,12 +348,13 @@ class FrameAnswer:
 
 
 def _span_position(frames: list[FrameData], choice: WindowChoice, span: list, t: int,
-                   tracking: Tracking, deadline: Deadline) -> tuple[float, float, float]:
+                   tracking: Tracking, deadline: Deadline
+                   ) -> tuple[float, float, float, MagnitudeTrack]:
     """One contact's position at frame index ``t`` from its span: the trajectory's
-    intercept ``a``, and the information (1/mm²) and offset (mm) of the prior that the
-    span's other frames give it."""
+    intercept ``a``, the information (1/mm²) and offset (mm) of the prior that the
+    span's other frames give it, and the span frames' own magnitudes."""
     drift = tracking.max_drift_mm_per_frame
-    fr, s, w = [], [], []
+    fr, s, w, forces, var = [], [], [], [], []
     for n, idx in span:
         deadline.check()
         other = frames[n]
@@ -346,17 +362,32 @@ def _span_position(frames: list[FrameData], choice: WindowChoice, span: list, t:
         pol = other.polished(sup)
         k = sup.index(idx)
         s_k = float(pol.s_mm[k])
-        if abs(s_k - other.grid[idx]) > POLISH_RUNAWAY_DRIFTS * drift + POLISH_RUNAWAY_MM:
+        runaway = abs(s_k - other.grid[idx]) > POLISH_RUNAWAY_DRIFTS * drift \
+            + POLISH_RUNAWAY_MM
+        if runaway:
             s_k = float(other.grid[idx])
         fr.append(other.index)
         s.append(s_k)
         w.append(float(other.shift_information(sup)[k]))
+        d = other.model.dim
+        # The magnitude moved to where the trajectory puts the contact (below).
+        forces.append(None if pol.x_mN is None else
+                      (float(np.linalg.norm(pol.x_mN[k * d:(k + 1) * d])),
+                       float(other.magnitude_slope(sup)[k])))
+        # A runaway's magnitude belongs to the other contact it ran to.
+        var.append(np.inf if runaway or pol.x_mN is None
+                   else float(other.magnitude_variance(sup)[k]))
     fr_a, s_a, w_a = np.array(fr), np.array(s), np.array(w)
-    a, _ = _trajectory(fr_a, s_a, w_a, t, drift)
+    a, var_a, b = _trajectory(fr_a, s_a, w_a, t, drift)
     rest = fr_a != t
-    a_ex, var_ex = _trajectory(fr_a[rest], s_a[rest], w_a[rest], t, drift)
+    a_ex, var_ex, _ = _trajectory(fr_a[rest], s_a[rest], w_a[rest], t, drift)
+    mag = [np.nan if f is None else max(0.0, f[0] + f[1] * (a + b * (n - t) - s_n))
+           for f, n, s_n in zip(forces, fr, s, strict=True)]
+    own = forces[int(np.flatnonzero(fr_a == t)[0])] if (fr_a == t).any() else None
+    pos_var = 0.0 if own is None or not np.isfinite(var_a) else own[1] ** 2 * var_a
     return (a, 0.0 if not np.isfinite(var_ex) else 1.0 / var_ex,
-            0.0 if not np.isfinite(a_ex) else a_ex - a)
+            0.0 if not np.isfinite(a_ex) else a_ex - a,
+            MagnitudeTrack(fr_a, np.array(mag), np.array(var), pos_var))
 
 
 def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
@@ -368,12 +399,13 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
     fd = frames[target]
     cs, model = fd.cs, fd.model
     earlier: list[dict[int, float]] = []
+    pooled_by_force: list[bool] = []
     if choice.count == 0:
         result = no_force_result(model, t0)
     else:
         placed = [_span_position(frames, choice, span, fd.index, tracking, deadline)
                   for span in choice.spans]
-        s_hat, prior_info, prior_off = (np.array(v) for v in zip(*placed, strict=True))
+        s_hat, prior_info, prior_off = (np.array([p[i] for p in placed]) for i in range(3))
         order = np.argsort(s_hat, kind="stable")  # the one order of the frame's forces
         s_hat = np.clip(s_hat[order], cs.search_range.lo_mm, cs.search_range.hi_mm)
         grid = fd.grid
@@ -386,6 +418,9 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
         prior = (prior_info[order] * fit.interval_inputs.sigma2_mm2, prior_off[order])
         result = result_from_fit(fit, model, "sequence", t0, cs, shift_prior=prior)
         result.constraint_violation = cs.violations(fit.s_mm, fit.forces_mN, fit.tangents)
+        if tracking.pool_magnitudes:
+            pooled_by_force = _pool_magnitudes(result, [placed[k][3] for k in order],
+                                               fd.index)
     result.method = "sequence"
     result.backend = "window-search"
     result.certificate = {
@@ -400,6 +435,7 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
         "window_score_by_forces": {k: float(v) for k, v in choice.scores.items()},
         "count_penalty": fd.tau,
         "frames_pooled_by_force": [len(sp) for sp in choice.spans],
+        "magnitudes_pooled_by_force": pooled_by_force,
         "grid_candidates": len(fd.grid),
     }
     result.warnings += fd.notes + fd.oriented.check(result) + output_notes(result)
@@ -410,6 +446,21 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
     if len(result.forces) != len(earlier):
         raise RuntimeError(f"{len(result.forces)} forces fitted for {len(earlier)} contacts")
     return FrameAnswer(result, earlier)
+
+
+def _pool_magnitudes(result: Result, tracks: list[MagnitudeTrack], t: int) -> list[bool]:
+    """Pool each of ``result``'s forces (in its order) along its track, in place; the
+    identifiability note follows the pooled intervals. Returns which were pooled."""
+    own = [float(np.linalg.norm(f.force_mN)) for f in result.forces]
+    notes_before = identifiability_notes(result.forces)
+    done = []
+    for k, tr in enumerate(tracks):
+        tr = replace(tr, magnitude_mN=np.where(tr.frames == t, own[k], tr.magnitude_mN))
+        result.forces[k], ok = pooled_force(result.forces[k], tr, t)
+        done.append(ok)
+    result.warnings = [w for w in result.warnings if w not in notes_before] \
+        + identifiability_notes(result.forces)
+    return done
 
 
 def _span_support(choice: WindowChoice, n: int) -> tuple[int, ...]:

@@ -55,7 +55,7 @@ class PolishCache:
         self.model, self.grid, self.cs = model, grid, cs
         self.step_mm = float(np.median(np.diff(grid))) if len(grid) > 1 else 1.0
         self._fits: dict[tuple[int, ...], Polished] = {}
-        self._info: dict[tuple[int, ...], np.ndarray] = {}
+        self._info: dict[tuple[int, ...], tuple] = {}
 
     def get(self, support: tuple[int, ...]) -> Polished:
         key = tuple(int(i) for i in support)
@@ -65,10 +65,10 @@ class PolishCache:
                                            step_mm=self.step_mm)
         return pol
 
-    def info(self, support: tuple[int, ...]) -> np.ndarray | None:
+    def info(self, support: tuple[int, ...]) -> tuple | None:
         return self._info.get(tuple(int(i) for i in support))
 
-    def set_info(self, support: tuple[int, ...], info: np.ndarray) -> None:
+    def set_info(self, support: tuple[int, ...], info: tuple) -> None:
         self._info[tuple(int(i) for i in support)] = info
 
 
@@ -199,15 +199,34 @@ class FrameData:
         ``1 / (c σ_f² [(XᵀX)⁻¹]_kk)`` with ``X = [A N, ∂p/∂s]`` at the polished fit and
         c the correlation factor of its residual
         (:func:`rodforce.solver.uncertainty.intervals.correlation_factor`)."""
+        return self._information(support)[0]
+
+    def magnitude_variance(self, support: tuple[int, ...]) -> np.ndarray:
+        """Variance (mN²) of each polished force's magnitude of ``support`` in this frame
+        at its polished positions, through its normal part ``c`` (the tangential part
+        in proportion, as the friction cone pins it): ``ρ² c_f σ_f² ĉᵀ [(X_NᵀX_N)⁻¹]_kk ĉ``
+        with ``X_N = A N`` the normal columns, ρ = |F| / |c| and c_f as in
+        :meth:`shift_information` (``inf`` for a force without a normal part)."""
+        return self._information(support)[1]
+
+    def magnitude_slope(self, support: tuple[int, ...]) -> np.ndarray:
+        """``∂|F̂_k|/∂s_k`` (K,) mN/mm of each polished force of ``support``, the data
+        fixed: ``ρ ĉᵀ [−(X_NᵀX_N)⁻¹ X_Nᵀ ∂p/∂s]_k`` (Gauss–Newton, the notation of
+        :meth:`magnitude_variance`): what a frame's magnitude becomes at a position a
+        little off its own."""
+        return self._information(support)[2]
+
+    def _information(self, support: tuple[int, ...]) -> Information:
         info = self.fits.info(support)
         if info is None:
             pol = self.polished(support)
-            info = np.zeros(len(pol.s_mm)) if len(pol.s_mm) == 0 or pol.Ar is None \
+            K = len(pol.s_mm)
+            info = _no_information(K) if K == 0 or pol.Ar is None \
                 else self._shift_information(pol)
             self.fits.set_info(support, info)
         return info
 
-    def _shift_information(self, pol: Polished) -> np.ndarray:
+    def _shift_information(self, pol: Polished) -> Information:
         K = len(pol.s_mm)
         m, d = self.model, self.model.dim
         J = m.project(m.position_jacobian_s(pol.lin, pol.s_mm, pol.x_mN.reshape(K, d)))
@@ -215,23 +234,52 @@ class FrameData:
         # trades against the position and understates what a frame knows of it ~5x
         # (see rodforce.solver.uncertainty.positions).
         t = m.tangents_at(pol.lin, pol.s_mm)
-        cols = []
+        cols, bases = [], []
         for k in range(K):
             basis = np.linalg.svd(np.eye(d) - np.outer(t[k], t[k]))[0][:, :d - 1]
+            bases.append(basis)
             cols.append(pol.Ar[:, k * d:(k + 1) * d] @ basis)
-        X = np.hstack(cols + [J])
-        try:
-            cov = np.linalg.inv(X.T @ X)
-        except np.linalg.LinAlgError:
-            return np.zeros(K)
-        diag = np.diag(cov)[K * (d - 1):]
+        Xn = np.hstack(cols)
+        X = np.hstack([Xn, J])
         # Correlated residuals (smooth segmentation error) carry less information than
         # their count says: the same variance factor as the frame's own intervals.
         H = pol.Ar.T @ pol.Ar
         cf = correlation_factor(pol.Ar, pol.yr - pol.Ar @ pol.x_mN, H, pol.x_mN, m.n, d,
                                 float(np.median(np.diff(m.s))))
         s2 = self.s2_mm2 * cf
-        return np.where(diag > 0, 1.0 / (np.maximum(diag, 1e-300) * s2), 0.0)
+        try:
+            cov = np.linalg.inv(X.T @ X)
+            cov_n = np.linalg.inv(Xn.T @ Xn)
+        except np.linalg.LinAlgError:
+            return _no_information(K)
+        diag = np.diag(cov)[K * (d - 1):]
+        info = np.where(diag > 0, 1.0 / (np.maximum(diag, 1e-300) * s2), 0.0)
+        # The magnitude through the normal part (the tangential part kept in proportion,
+        # as the friction cone pins it): its variance at fixed positions, and its slope
+        # in each force's own position with the data fixed (Gauss–Newton).
+        slope_n = -cov_n @ (Xn.T @ J)  # (K(d−1), K) mN/mm
+        x = pol.x_mN.reshape(K, d)
+        var, slope = np.full(K, np.inf), np.zeros(K)
+        for k in range(K):
+            c = bases[k].T @ x[k]
+            cn = float(np.linalg.norm(c))
+            if cn <= 1e-9 * max(float(np.linalg.norm(x[k])), 1e-300):
+                continue
+            blk = slice(k * (d - 1), (k + 1) * (d - 1))
+            u, ratio = c / cn, float(np.linalg.norm(x[k])) / cn
+            var[k] = ratio**2 * s2 * float(u @ cov_n[blk, blk] @ u)
+            slope[k] = ratio * float(u @ slope_n[blk, k])
+        return info, var, slope
+
+
+Information = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""A polished support's position information (K,) 1/mm², magnitude variances (K,) mN²
+and magnitude slopes (K,) mN/mm: :meth:`FrameData.shift_information`,
+:meth:`FrameData.magnitude_variance`, :meth:`FrameData.magnitude_slope`."""
+
+
+def _no_information(K: int) -> Information:
+    return np.zeros(K), np.full(K, np.inf), np.zeros(K)
 
 
 TANGENTIAL_PRIOR_MN = 200.0

@@ -89,7 +89,7 @@ def test_stream_replies_equal_the_causal_sequence(client, request_body):
     with client.websocket_connect("/v1/stream") as ws:
         ready = _open(ws, settings)
         assert ready["tracking"] == {"window_frames": 3, "causal": True,
-                                     "max_drift_mm_per_frame": 2.0}
+                                     "max_drift_mm_per_frame": 2.0, "pool_magnitudes": True}
         assert ready["limits"]["max_message_bytes"] == 5 * 1024 * 1024
         for frame in frames:
             ws.send_json(frame)

@@ -68,6 +68,32 @@ def test_pooling_narrows_the_position_intervals(held, held_results):
     assert np.mean(covered) >= 0.8
 
 
+def test_pooled_magnitudes_are_closer_to_the_truth(held, held_results):
+    """Each contact's magnitude pooled along its span beats each frame's own (the
+    frames' noise is independent) and its intervals still cover the truth."""
+    seq, problems = held
+    pooled, _ = held_results
+    own, _ = _solve(problems, Tracking(window_frames=8, pool_magnitudes=False))
+
+    def rel(results):
+        return np.array([abs(f.magnitude_mN - np.linalg.norm(tf)) / np.linalg.norm(tf)
+                         for r, fr in zip(results, seq.frames, strict=True)
+                         for f, tf in zip(sorted(r.forces, key=lambda f: f.s_mm),
+                                          fr.true_forces_mN, strict=True)])
+
+    # most are pooled (the line test or a narrower own interval may keep a frame's own)
+    assert np.mean([v for r in pooled for v in r.certificate["magnitudes_pooled_by_force"]]
+                   ) >= 0.6
+    assert not any(any(r.certificate["magnitudes_pooled_by_force"]) for r in own)
+    assert np.mean(rel(pooled)) < 0.8 * np.mean(rel(own))
+    covered = [lo <= np.linalg.norm(tf) <= hi
+               for r, fr in zip(pooled, seq.frames, strict=True)
+               for f, tf in zip(sorted(r.forces, key=lambda f: f.s_mm), fr.true_forces_mN,
+                                strict=True)
+               for lo, hi in [f.ci95_range_mN]]
+    assert np.mean(covered) >= 0.8
+
+
 def test_causal_frames_do_not_depend_on_later_frames(held):
     _, problems = held
     full, _ = _solve(problems, Tracking(window_frames=4, causal=True))
@@ -106,7 +132,8 @@ def test_other_methods_solve_each_frame_alone_and_say_so(held):
 
 
 @pytest.mark.parametrize("field,value", [("window_frames", 0), ("window_frames", 65),
-                                         ("max_drift_mm_per_frame", -1.0)])
+                                         ("max_drift_mm_per_frame", -1.0),
+                                         ("pool_magnitudes", 1)])
 def test_tracking_settings_are_checked(field, value):
     with pytest.raises(InputError) as exc:
         Tracking(**{field: value}).validate()
