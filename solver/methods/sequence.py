@@ -40,22 +40,18 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import chi2
 
 from rodforce.errors import InputError
 from rodforce.solver.fit.support_fit import fit_support
-from rodforce.solver.methods.common import (
-    identifiability_notes,
-    point_noise_mm,
-    result_from_fit,
-)
+from rodforce.solver.methods.common import point_noise_mm, result_from_fit
 from rodforce.solver.methods.global_search import no_force_result
 from rodforce.solver.methods.input_checks import output_notes
 from rodforce.solver.methods.sequence_frames import FrameData
-from rodforce.solver.methods.sequence_magnitudes import MagnitudeTrack, pooled_force
+from rodforce.solver.methods.sequence_magnitudes import MagnitudeTrack, pool_magnitudes
 from rodforce.solver.problem import Result
 from rodforce.solver.search.window import best_path, best_span, best_track_path
 
@@ -419,8 +415,8 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
         result = result_from_fit(fit, model, "sequence", t0, cs, shift_prior=prior)
         result.constraint_violation = cs.violations(fit.s_mm, fit.forces_mN, fit.tangents)
         if tracking.pool_magnitudes:
-            pooled_by_force = _pool_magnitudes(result, [placed[k][3] for k in order],
-                                               fd.index)
+            pooled_by_force = pool_magnitudes(result, [placed[k][3] for k in order],
+                                              fd.index)
     result.method = "sequence"
     result.backend = "window-search"
     result.certificate = {
@@ -446,21 +442,6 @@ def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,
     if len(result.forces) != len(earlier):
         raise RuntimeError(f"{len(result.forces)} forces fitted for {len(earlier)} contacts")
     return FrameAnswer(result, earlier)
-
-
-def _pool_magnitudes(result: Result, tracks: list[MagnitudeTrack], t: int) -> list[bool]:
-    """Pool each of ``result``'s forces (in its order) along its track, in place; the
-    identifiability note follows the pooled intervals. Returns which were pooled."""
-    own = [float(np.linalg.norm(f.force_mN)) for f in result.forces]
-    notes_before = identifiability_notes(result.forces)
-    done = []
-    for k, tr in enumerate(tracks):
-        tr = replace(tr, magnitude_mN=np.where(tr.frames == t, own[k], tr.magnitude_mN))
-        result.forces[k], ok = pooled_force(result.forces[k], tr, t)
-        done.append(ok)
-    result.warnings = [w for w in result.warnings if w not in notes_before] \
-        + identifiability_notes(result.forces)
-    return done
 
 
 def _span_support(choice: WindowChoice, n: int) -> tuple[int, ...]:

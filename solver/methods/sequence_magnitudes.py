@@ -47,11 +47,12 @@ import numpy as np
 from scipy.stats import chi2
 from scipy.stats import t as student_t
 
-from rodforce.solver.problem import Force
+from rodforce.solver.methods.common import identifiability_notes
+from rodforce.solver.problem import Force, Result
 
 Z95 = 1.959963984540054
 
-__all__ = ["LINE_TEST_LEVEL", "MIN_FRAMES", "MagnitudeTrack", "pooled_force"]
+__all__ = ["LINE_TEST_LEVEL", "MIN_FRAMES", "MagnitudeTrack", "pool_magnitudes", "pooled_force"]
 
 MIN_FRAMES = 3
 """Fewest span frames (the target's included) whose magnitudes are pooled: two frames fit
@@ -126,3 +127,18 @@ def pooled_force(force: Force, track: MagnitudeTrack, t: int) -> tuple[Force, bo
                    normal_mN=force.normal_mN * scale,
                    tangential_mN=force.tangential_mN * scale,
                    ci95_mN=max(hi_p - a, a - lo_p), ci95_range_mN=(lo_p, hi_p)), True
+
+
+def pool_magnitudes(result: Result, tracks: list[MagnitudeTrack], t: int) -> list[bool]:
+    """Pool each of ``result``'s forces (in its order) along its track, in place; the
+    identifiability note follows the pooled intervals. Returns which were pooled."""
+    own = [float(np.linalg.norm(f.force_mN)) for f in result.forces]
+    notes_before = identifiability_notes(result.forces)
+    done = []
+    for k, tr in enumerate(tracks):
+        tr = replace(tr, magnitude_mN=np.where(tr.frames == t, own[k], tr.magnitude_mN))
+        result.forces[k], ok = pooled_force(result.forces[k], tr, t)
+        done.append(ok)
+    result.warnings = [w for w in result.warnings if w not in notes_before] \
+        + identifiability_notes(result.forces)
+    return done
