@@ -374,16 +374,16 @@ def _span_position(frames: list[FrameData], choice: WindowChoice, span: list, t:
         var.append(np.inf if runaway or pol.x_mN is None
                    else float(other.magnitude_variance(sup)[k]))
     fr_a, s_a, w_a = np.array(fr), np.array(s), np.array(w)
-    a, var_a, b = _trajectory(fr_a, s_a, w_a, t, drift)
+    a, _, b = _trajectory(fr_a, s_a, w_a, t, drift)
     rest = fr_a != t
     a_ex, var_ex, _ = _trajectory(fr_a[rest], s_a[rest], w_a[rest], t, drift)
     mag = [np.nan if f is None else max(0.0, f[0] + f[1] * (a + b * (n - t) - s_n))
            for f, n, s_n in zip(forces, fr, s, strict=True)]
     own = forces[int(np.flatnonzero(fr_a == t)[0])] if (fr_a == t).any() else None
-    pos_var = 0.0 if own is None or not np.isfinite(var_a) else own[1] ** 2 * var_a
     return (a, 0.0 if not np.isfinite(var_ex) else 1.0 / var_ex,
             0.0 if not np.isfinite(a_ex) else a_ex - a,
-            MagnitudeTrack(fr_a, np.array(mag), np.array(var), pos_var))
+            MagnitudeTrack(fr_a, np.array(mag), np.array(var),
+                           0.0 if own is None else own[1]))
 
 
 def finish_frame(frames: list[FrameData], target: int, choice: WindowChoice,

@@ -19,8 +19,11 @@ and frame ``t``'s magnitude is the intercept ``A``. The scale φ is estimated fr
 fit's own scatter, ``φ̂ = Σ (m_n − Â − B̂ x_n)² / v_n / (n − 2)``: at a fixed position a
 frame's magnitude scatters far more than ``v_n`` says (the shape is linearized around the
 noisy measured centerline, and the first-order move), and only the relative weights are
-taken from ``v_n``. The variance of ``A`` adds what the trajectory's own intercept leaves
-open, ``(∂|F̂_t|/∂s)² var a``; the 95 % interval is ``A ± t₀.₉₇₅(n − 2) √var A`` (Student's
+taken from ``v_n``. The variance of ``A`` adds what the position's uncertainty leaves
+open, ``(∂|F̂_t|/∂s)² σ_s²`` with ``σ_s`` the frame's position interval (its
+``s_ci95_range_mm``, the span's information included) as a standard deviation: every span
+frame was moved to the same trajectory, so its error is common to them and their scatter
+does not show it. The 95 % interval is ``A ± t₀.₉₇₅(n − 2) √var A`` (Student's
 t, φ being estimated from n − 2 degrees of freedom), clipped at 0. Frame ``t``'s own force
 keeps its direction (it lies in the friction cone, and so does any positive multiple) and
 is scaled to ``A``; its normal and tangential parts scale with it.
@@ -74,13 +77,17 @@ class MagnitudeTrack:
     variance_mN2 : ndarray, shape (n,)
         Its variance at a fixed position (mN²), the relative weight; ``inf`` where the
         frame has no estimate.
+    slope_mN_per_mm : float
+        ``∂|F̂_t|/∂s`` of the target frame's force (mN/mm).
     position_variance_mN2 : float
-        ``(∂|F̂_t|/∂s)² var a`` (mN²): what the trajectory's intercept leaves open.
+        ``(∂|F̂_t|/∂s)² σ_s²`` (mN²): what the position's own uncertainty leaves open
+        (set by :func:`pool_magnitudes` from the frame's position interval).
     """
 
     frames: np.ndarray
     magnitude_mN: np.ndarray
     variance_mN2: np.ndarray
+    slope_mN_per_mm: float = 0.0
     position_variance_mN2: float = 0.0
 
     def line_at(self, t: int) -> tuple[float, float, np.ndarray] | None:
@@ -136,7 +143,10 @@ def pool_magnitudes(result: Result, tracks: list[MagnitudeTrack], t: int) -> lis
     notes_before = identifiability_notes(result.forces)
     done = []
     for k, tr in enumerate(tracks):
-        tr = replace(tr, magnitude_mN=np.where(tr.frames == t, own[k], tr.magnitude_mN))
+        s_rng = result.forces[k].s_ci95_range_mm
+        sd_s = 0.0 if s_rng is None else (s_rng[1] - s_rng[0]) / (2 * Z95)
+        tr = replace(tr, magnitude_mN=np.where(tr.frames == t, own[k], tr.magnitude_mN),
+                     position_variance_mN2=(tr.slope_mN_per_mm * sd_s) ** 2)
         result.forces[k], ok = pooled_force(result.forces[k], tr, t)
         done.append(ok)
     result.warnings = [w for w in result.warnings if w not in notes_before] \
