@@ -5,19 +5,21 @@ Usage::
     python benchmarks/sequence.py [--per-scenario 3] [--frames 12] [--noise white|smooth]
 
 Sequences of 12 frames at 15 frames/s from the independent nonlinear simulator
-(:mod:`rodforce.solver.evaluation.sequences`: a wire pushed harder, advanced and withdrawn
-1 mm a frame, a weak contact appearing, a tip contact lifting off, a weak third force,
-two forces 18 mm apart, a soft tip, 3D), with 0.1 mm noise drawn afresh each frame
-(``white``; ``smooth``: a correlated ~30 mm error of 0.1 mm peak plus the white noise).
-Every frame goes through the HTTP app (in-process): ``/v1/estimate`` one by one
-(``method: global``), and ``/v1/estimate/sequence`` with ``tracking.window_frames: 8``,
-centred and causal; ``known`` is each frame solved with the true positions given, the
-floor that the magnitudes' noise alone sets. ``kalman`` is the plain baseline a user would
-build over the single frames' own replies (no extra solve): Hungarian association on s with
-an 8 mm gate, a Kalman filter (constant-velocity s, random-walk force, each detection's
-intervals as its noise) and an RTS smoother per track
-(:mod:`rodforce.solver.evaluation.kalman`, its parameters chosen on training sequences by
-``benchmarks/kalman_tune.py``); its time per frame is the single frame's plus the filter's.
+(:mod:`rodforce.solver.evaluation.sequences`: a wire pushed harder, advanced and withdrawn 1
+mm a frame, a weak contact appearing, a tip contact lifting off, a weak third force, two
+forces 18 mm apart, a soft tip, 3D), with 0.1 mm noise drawn afresh each frame (``white``;
+``smooth``: a correlated ~30 mm error of 0.1 mm peak plus the white noise). Every frame goes
+through the HTTP app (in-process): ``/v1/estimate`` one by one (``method: global``), and
+``/v1/estimate/sequence`` with ``tracking.window_frames: 8``, centred and causal;
+``sequence_own`` is the centred window with ``tracking.pool_magnitudes: false`` (positions
+pooled, each frame's own magnitudes: what pooling the magnitudes adds, in the same run);
+``known`` is each frame solved with the true positions given, the floor that the magnitudes'
+noise alone sets. ``kalman`` is the plain baseline a user would build over the single
+frames' own replies (no extra solve): Hungarian association on s with an 8 mm gate, a Kalman
+filter (constant-velocity s, random-walk force, each detection's intervals as its noise) and
+an RTS smoother per track (:mod:`rodforce.solver.evaluation.kalman`, its parameters chosen
+on training sequences by ``benchmarks/kalman_tune.py``); its time per frame is the single
+frame's plus the filter's.
 
 Printed per mode: count right (frames whose force count is the true one), mean position
 error (mm, forces of count-right frames, matched in order along the wire), relative
