@@ -50,10 +50,9 @@ import numpy as np
 from scipy.stats import chi2
 from scipy.stats import t as student_t
 
+from rodforce.solver.fit.support_fit import Z95
 from rodforce.solver.methods.common import identifiability_notes
 from rodforce.solver.problem import Force, Result
-
-Z95 = 1.959963984540054
 
 __all__ = ["LINE_TEST_LEVEL", "MIN_FRAMES", "MagnitudeTrack", "pool_magnitudes", "pooled_force"]
 
@@ -79,20 +78,18 @@ class MagnitudeTrack:
         frame has no estimate.
     slope_mN_per_mm : float
         ``∂|F̂_t|/∂s`` of the target frame's force (mN/mm).
-    position_variance_mN2 : float
-        ``(∂|F̂_t|/∂s)² σ_s²`` (mN²): what the position's own uncertainty leaves open
-        (set by :func:`pool_magnitudes` from the frame's position interval).
     """
 
     frames: np.ndarray
     magnitude_mN: np.ndarray
     variance_mN2: np.ndarray
     slope_mN_per_mm: float = 0.0
-    position_variance_mN2: float = 0.0
 
-    def line_at(self, t: int) -> tuple[float, float, np.ndarray] | None:
+    def line_at(self, t: int, position_sd_mm: float = 0.0
+                ) -> tuple[float, float, np.ndarray] | None:
         """``(A, var A, residuals (mN))`` of the weighted line fit at frame ``t`` (the
-        module docstring), or None with fewer than :data:`MIN_FRAMES` usable frames."""
+        module docstring; ``position_sd_mm`` the target position's σ_s), or None with
+        fewer than :data:`MIN_FRAMES` usable frames."""
         ok = np.isfinite(self.variance_mN2) & (self.variance_mN2 > 0) \
             & np.isfinite(self.magnitude_mN)
         if int(ok.sum()) < MIN_FRAMES:
@@ -108,14 +105,16 @@ class MagnitudeTrack:
         coef = cov @ (X.T @ (w * m))
         resid = m - X @ coef
         phi = float(np.sum(w * resid**2)) / (len(m) - 2)
-        return float(coef[0]), float(cov[0, 0]) * phi + self.position_variance_mN2, resid
+        position_var = (self.slope_mN_per_mm * position_sd_mm) ** 2
+        return float(coef[0]), float(cov[0, 0]) * phi + position_var, resid
 
 
 def pooled_force(force: Force, track: MagnitudeTrack, t: int) -> tuple[Force, bool]:
     """Frame ``t``'s ``force`` with its magnitude pooled along ``track`` (see the module
     docstring), and whether it was pooled (False: the force unchanged)."""
     mag = force.magnitude_mN
-    line = track.line_at(t)
+    s_rng = force.s_ci95_range_mm
+    line = track.line_at(t, 0.0 if s_rng is None else (s_rng[1] - s_rng[0]) / (2 * Z95))
     if line is None or mag <= 0 or force.ci95_range_mN is None:
         return force, False
     a, var_a, resid = line
@@ -143,10 +142,7 @@ def pool_magnitudes(result: Result, tracks: list[MagnitudeTrack], t: int) -> lis
     notes_before = identifiability_notes(result.forces)
     done = []
     for k, tr in enumerate(tracks):
-        s_rng = result.forces[k].s_ci95_range_mm
-        sd_s = 0.0 if s_rng is None else (s_rng[1] - s_rng[0]) / (2 * Z95)
-        tr = replace(tr, magnitude_mN=np.where(tr.frames == t, own[k], tr.magnitude_mN),
-                     position_variance_mN2=(tr.slope_mN_per_mm * sd_s) ** 2)
+        tr = replace(tr, magnitude_mN=np.where(tr.frames == t, own[k], tr.magnitude_mN))
         result.forces[k], ok = pooled_force(result.forces[k], tr, t)
         done.append(ok)
     result.warnings = [w for w in result.warnings if w not in notes_before] \
