@@ -73,6 +73,7 @@ def test_a_window_too_large_to_hold_is_a_422(client, recording):
     ({"window_frames": 2.5}, "tracking.window_frames"),
     ({"max_drift_mm_per_frame": -1}, "tracking.max_drift_mm_per_frame"),
     ({"causal": "yes"}, "tracking.causal"),
+    ({"pool_magnitudes": "no"}, "tracking.pool_magnitudes"),
     ({"lag": 3}, "tracking.lag"),
 ])
 def test_bad_tracking_is_a_422_naming_the_field(client, recording, tracking, field):
