@@ -7,8 +7,10 @@ fallback when DAQP reports a failure.
 
 from __future__ import annotations
 
+from ctypes import c_int
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 import qpsolvers
 import scipy.sparse as sps
@@ -24,6 +26,28 @@ class QPSolution:
 
 def _objective(H: np.ndarray, g: np.ndarray, x: np.ndarray) -> float:
     return float(0.5 * x @ H @ x - g @ x)
+
+
+def _daqp(H: np.ndarray, f: np.ndarray, G: np.ndarray | None, h: np.ndarray | None,
+          A: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+    """DAQP called as ``qpsolvers.solve_qp(..., solver="daqp")`` calls it (the same
+    arrays, so the same solution), without building its ``Problem`` and ``Solution``:
+    on a 4-variable QP those cost several times the solve."""
+    mineq = 0 if G is None else G.shape[0]
+    meq = 0 if A is None else A.shape[0]
+    if mineq and meq:
+        Atot = np.empty((mineq + meq, f.size))
+        Atot[:mineq] = G
+        Atot[mineq:] = A
+        bupper = np.concatenate([h, b])
+    else:
+        Atot = G if mineq else A
+        bupper = h if mineq else b
+    blower = np.full(mineq + meq, -1e30)
+    sense = np.zeros(mineq + meq, dtype=c_int)
+    sense[mineq:] = 5  # equality rows
+    x, _, exitflag, _ = daqp.solve(H, f, Atot, bupper, blower, sense, primal_start=None)
+    return x if exitflag > 0 else None
 
 
 def solve_small_qp(
@@ -52,10 +76,12 @@ def solve_small_qp(
     A = None if A is None or len(A) == 0 else A * D[None, :]
     b = None if A is None else b
     for backend in backends:
-        sparse = backend != "daqp"  # interior-point backends want CSC matrices
-        P_, G_, A_ = (sps.csc_matrix(M) if sparse and M is not None else M for M in (Hs, G, A))
         try:
-            y = qpsolvers.solve_qp(P_, -g_s, G_, h, A_, b, solver=backend)
+            if backend == "daqp":
+                y = _daqp(Hs, -g_s, G, h, A, b)
+            else:  # interior-point backends want CSC matrices
+                P_, G_, A_ = (None if M is None else sps.csc_matrix(M) for M in (Hs, G, A))
+                y = qpsolvers.solve_qp(P_, -g_s, G_, h, A_, b, solver=backend)
         except Exception:  # a backend error means: try the next one
             y = None
         x = None if y is None else y * D

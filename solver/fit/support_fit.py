@@ -215,7 +215,6 @@ def constrained_forces(
     unconstrained solution) and refines it (see ``rodforce.constraints.friction``).
     """
     K, d = tangents.shape
-    x_free, *_ = np.linalg.lstsq(H, g, rcond=None)
     best: _QPResult | None = None
     if d == 2:
         side_choices = (1, -1) if friction.mu is not None else (1,)
@@ -224,8 +223,14 @@ def constrained_forces(
             for sg in sliding.signs()
             for sides in itertools.product(side_choices, repeat=K)
         ]
-        bounds = _pattern_bounds(H, g, x_free, tangents, side_sets, friction.mu is not None)
-        for i in np.argsort(bounds, kind="stable"):
+        # One pattern is solved whatever its bound: the bounds only order and prune.
+        order: np.ndarray | range = range(1)
+        if len(side_sets) > 1:
+            x_free, *_ = np.linalg.lstsq(H, g, rcond=None)
+            bounds = _pattern_bounds(H, g, x_free, tangents, side_sets,
+                                     friction.mu is not None)
+            order = np.argsort(bounds, kind="stable")
+        for i in order:
             if best is not None and bounds[i] >= best.objective - 1e-12:
                 break  # every remaining pattern is bounded below by the incumbent
             sg, sides = side_sets[i]
@@ -292,24 +297,28 @@ def _pattern_bounds(H, g, x_free, tangents, side_sets, with_sides: bool) -> np.n
     Hinv = np.linalg.pinv(H)
     f_free = -0.5 * float(g @ x_free)
     normals = normal_directions_2d(tangents, (1,) * K)
+    blocks = [Hinv[k * d:(k + 1) * d, k * d:(k + 1) * d] for k in range(K)]
+    xk = x_free.reshape(K, d)
 
-    def single(vec: np.ndarray, k: int) -> float:
-        a = np.zeros(K * d)
-        a[k * d : (k + 1) * d] = vec
-        v = float(a @ x_free)
-        q = float(a @ Hinv @ a)
-        return f_free + v * v / (2 * q) if v < 0 and q > 0 else f_free
+    def single(vecs: np.ndarray) -> np.ndarray:
+        """(K, 2) bounds for the half-spaces ``±vecs[k]·F_k ≥ 0`` (columns +, −)."""
+        v = np.einsum("kd,kd->k", vecs, xk)
+        q = np.array([vecs[k] @ blocks[k] @ vecs[k] for k in range(K)])
+        gain = f_free + v * v / (2 * np.where(q > 0, q, 1.0))
+        # +vecs binds where v < 0, −vecs where v > 0 (q is the same for both).
+        return np.stack([np.where((v < 0) & (q > 0), gain, f_free),
+                         np.where((-v < 0) & (q > 0), gain, f_free)], 1)
 
-    side_b = {(k, sd): single(sd * normals[k], k) for k in range(K) for sd in (1, -1)}
-    slide_b = {(k, sg): single(sg * tangents[k], k) for k in range(K) for sg in (1, -1)}
+    col = {1: 0, -1: 1}
+    side_b, slide_b = single(normals), single(tangents)
     out = np.empty(len(side_sets))
     for i, (sg, sides) in enumerate(side_sets):
         b = f_free
         for k in range(K):
             if with_sides:
-                b = max(b, side_b[(k, sides[k])])
+                b = max(b, side_b[k, col[sides[k]]])
             if sg != 0:
-                b = max(b, slide_b[(k, sg)])
+                b = max(b, slide_b[k, col[sg]])
         out[i] = b
     return out
 

@@ -17,6 +17,8 @@ from scipy.ndimage import convolve1d
 from scipy.signal import savgol_coeffs
 
 from rodforce.errors import InputError
+from rodforce.solver import jit
+from rodforce.solver.model import rod_jit
 from rodforce.solver.problem import Smoothing
 
 
@@ -92,6 +94,9 @@ def arclength(points: np.ndarray) -> np.ndarray:
 
 def unit_tangents(points: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Unit tangents (n, d) by second-order finite differences in s."""
+    if jit.CACHED and len(points) >= 3:  # the same numbers, compiled (rod_jit)
+        return rod_jit.unit_tangents(np.ascontiguousarray(points, dtype=float),
+                                     np.ascontiguousarray(s, dtype=float))
     t = np.gradient(points, s, axis=0, edge_order=2)
     return t / np.linalg.norm(t, axis=1, keepdims=True)
 

@@ -20,8 +20,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from rodforce.errors import InputError
+from rodforce.solver import jit
 from rodforce.solver.model.noise_model import FLOOR_MM, NoiseModel, Whitening
 from rodforce.solver.model.preprocess import Centerline, arclength, smooth, unit_tangents
+from rodforce.solver.model.rod_jit import design_nkd
 from rodforce.solver.problem import Anchor, Smoothing
 
 MN_PER_N = 1000.0
@@ -290,7 +292,12 @@ class RodModel:
 
     def design(self, lin: Linearization, s_forces: np.ndarray) -> np.ndarray:
         """``A`` of eq. (2): shape (n*d, K*d), positions (mm) per force component (mN)."""
-        B = self.curvature_operator(lin, np.asarray(s_forces, dtype=float))
+        s_forces = np.asarray(s_forces, dtype=float)
+        if jit.CACHED:  # the compiled pass, the same numbers (rod_jit)
+            return design_nkd(self.s, self.a, lin.tangents, lin.points, self.inv_ei,
+                              self.points_at(lin, s_forces), s_forces
+                              ).reshape(self.n * self.dim, -1)
+        B = self.curvature_operator(lin, s_forces)
         P = double_integral(B, self.s, self.a)  # (n, K, d, d)
         K = P.shape[1]
         return P.transpose(0, 2, 1, 3).reshape(self.n * self.dim, K * self.dim)

@@ -19,11 +19,13 @@ def warm_up() -> None:
 
     from rodforce.solver import jit
     from rodforce.solver.fit.batch_qp import COMPILED_FROM, solve_faces
+    from rodforce.solver.model import rod_jit
     from rodforce.solver.search import dual_jit, schur_jit
 
     if not jit.CACHED:  # nowhere to cache them: the numpy paths serve (rodforce.solver.jit)
         return
     schur_jit.warm_up()
     dual_jit.warm_up()
+    rod_jit.warm_up()
     B = COMPILED_FROM  # a batch that takes the compiled face enumeration
     solve_faces(np.eye(4)[None].repeat(B, 0), np.ones((B, 4)), 2, 2, 0.3, [1, -1], False)
