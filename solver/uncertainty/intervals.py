@@ -267,14 +267,29 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
         np.einsum("ca,ab,cb->c", np.vstack([one, grid]), P, np.vstack([one, grid])), 0.0))
     upper = grid @ center + half[1:]  # ≥ the cut maximum along each direction
     floor = one @ center - half[0]
-    keep = (upper > np.linalg.norm(inside[:d])) | (grid @ inside > floor)
+    along = grid @ inside  # ≥ the cut minimum along each direction
+    keep = (upper > np.linalg.norm(inside[:d])) | (along > floor)
+    # Two passes over the kept directions, the second only over those that can still
+    # matter: ĉ and the ones whose maximum can (``upper`` above the largest
+    # ``along``, a floor of the top), then those whose minimum can still beat the best
+    # minimum found (``along`` above it). A direction of neither pass contributes
+    # ``upper`` to the top, which lies below it, as its own maximum would: the result
+    # is that of solving every kept direction, at a tenth of the work where the set is
+    # small beside |F|.
+    margin = 1e-6 * (1.0 + float(np.max(np.abs(along), initial=0.0)))
+    top_floor = float(np.max(along, initial=-np.inf)) - margin
+    first = keep & (upper > top_floor)
+    lo, hi = _each_end(S, center, r2, np.vstack([one, grid[first]]), G, h, A, b, P,
+                       np.r_[half[0], half[1:][first]])
+    second = keep & ~first & (along > float(np.max(lo)) - margin)
+    if second.any():
+        lo2, hi2 = _each_end(S, center, r2, grid[second], G, h, A, b, P, half[1:][second])
+        at = np.r_[0, 1 + np.flatnonzero(first), 1 + np.flatnonzero(second)]
+        order = np.argsort(at, kind="stable")
+        lo, hi = np.r_[lo, lo2][order], np.r_[hi, hi2][order]
+        first = first | second
+    keep = first
     c = np.vstack([one, grid[keep]])
-    lo, hi = interval(S, center, r2, c, G, h, A, b, P, each=True)
-    bad = ~(np.isfinite(lo) & np.isfinite(hi))
-    if bad.any():
-        half_c = np.r_[half[0], half[1:][keep]]
-        lo = np.where(bad, c @ center - half_c, lo)
-        hi = np.where(bad, c @ center + half_c, hi)
     top = max(float(np.max(hi[1:], initial=-np.inf)),
               float(np.max(upper[~keep], initial=-np.inf)))
     lo_best = float(np.max(lo))
@@ -283,6 +298,17 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
         lo_best = _nearest(S, center, r2, c[int(np.argmax(lo)), :d], lo_best, G, h, A, b, P,
                            extra)
     return max(lo_best, 0.0), max(top / COVER_COS[d], float(hi[0]), 0.0)
+
+
+def _each_end(S, center, r2, c, G, h, A, b, P, half_c):
+    """:func:`interval` of each direction (C, ·) with both ends, where either end's closed
+    form fails on rounding the ellipsoid's own extremes (half-extents ``half_c``)."""
+    lo, hi = interval(S, center, r2, c, G, h, A, b, P, each=True)
+    bad = ~(np.isfinite(lo) & np.isfinite(hi))
+    if bad.any():
+        lo = np.where(bad, c @ center - half_c, lo)
+        hi = np.where(bad, c @ center + half_c, hi)
+    return lo, hi
 
 
 def _around(u: np.ndarray, radius: float) -> np.ndarray:

@@ -11,6 +11,7 @@ from rodforce.solver.uncertainty.intervals import (
     MAGNITUDE_DIRECTIONS,
     MODEL_ERROR_FRACTION,
     hull,
+    interval,
     magnitude_range,
     model_error_mN,
     with_model_error,
@@ -88,3 +89,41 @@ def test_hull_holds_both() -> None:
     a = np.array([[1.0, 2.0], [5.0, 6.0]])
     b = np.array([[1.5, 3.0], [4.0, 5.5]])
     assert np.array_equal(hull(a, b), [[1.0, 3.0], [4.0, 6.0]])
+
+
+def _every_kept_direction(S, center, r2, c_hat, G, h, inside):
+    """magnitude_range's ends with every kept direction solved in one pass (2D: no
+    refinement), the definition the two passes must reproduce."""
+    d = len(c_hat)
+    P = np.linalg.inv(S)
+    grid = MAGNITUDE_DIRECTIONS[d]
+    both = np.vstack([c_hat, grid])
+    half = np.sqrt(r2 * np.maximum(np.einsum("ca,ab,cb->c", both, P, both), 0.0))
+    upper = grid @ center + half[1:]
+    keep = (upper > np.linalg.norm(inside)) | (grid @ inside > c_hat @ center - half[0])
+    lo, hi = interval(S, center, r2, np.vstack([c_hat, grid[keep]]), G, h, P=P, each=True)
+    top = max(float(np.max(hi[1:], initial=-np.inf)),
+              float(np.max(upper[~keep], initial=-np.inf)))
+    return max(float(np.max(lo)), 0.0), max(top / COVER_COS[d], float(hi[0]), 0.0)
+
+
+@pytest.mark.parametrize("scale", [3.0, 30.0, 300.0])
+def test_two_passes_give_the_one_pass_range(scale) -> None:
+    """Skipping the directions that cannot matter changes no end: small sets far from 0
+    (most directions skipped), large ones around it (few skipped), cut by a cone."""
+    rng = np.random.default_rng(int(scale))
+    for _ in range(40):
+        M = rng.normal(size=(2, 2))
+        S = M @ np.diag(10.0 ** rng.uniform(-3, 1, 2)) @ M.T + 1e-6 * np.eye(2)
+        r2 = float(rng.uniform(0.5, 4.0))
+        t = rng.normal(size=2)
+        t /= np.linalg.norm(t)
+        n = np.array([-t[1], t[0]])
+        # The centre inside the friction cone |t·x| ≤ 0.3 n·x, the estimate there too.
+        center = scale * (n + rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 0.3) * t)
+        G = np.stack([t - 0.3 * n, -t - 0.3 * n]) if rng.uniform() < 0.8 else np.zeros((0, 2))
+        h = np.zeros(len(G))
+        c_hat = center / np.linalg.norm(center)
+        want = _every_kept_direction(S, center, r2, c_hat, G, h, center)
+        got = magnitude_range(S, center, r2, c_hat, G, h, P=np.linalg.inv(S), inside=center)
+        assert got == want
