@@ -23,7 +23,7 @@ from rodforce.errors import InputError
 from rodforce.solver import jit
 from rodforce.solver.model.noise_model import FLOOR_MM, NoiseModel, Whitening
 from rodforce.solver.model.preprocess import Centerline, arclength, smooth, unit_tangents
-from rodforce.solver.model.rod_jit import design_nkd
+from rodforce.solver.model.rod_jit import design_nkd, position_jacobian_ndk
 from rodforce.solver.problem import Anchor, Smoothing
 
 MN_PER_N = 1000.0
@@ -281,6 +281,10 @@ class RodModel:
         """
         t = lin.tangents
         tk = self.tangents_at(lin, s_forces)  # (K, d)
+        if jit.CACHED:  # the compiled pass, the same numbers (rod_jit)
+            return position_jacobian_ndk(
+                self.s, self.a, t, self.inv_ei, tk, np.asarray(s_forces, dtype=float),
+                np.ascontiguousarray(forces, dtype=float)).reshape(self.n * self.dim, -1)
         lam = (self.s[:, None] > np.asarray(s_forces)[None, :]).astype(float)
         # d p''_i / d s̃_k = t_i x (t̃_k x F_k) / EI_i = (t̃ (t.F) - F (t.t̃)) / EI
         tF = np.einsum("id,kd->ik", t, forces)

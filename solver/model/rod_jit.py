@@ -20,6 +20,34 @@ from rodforce.solver.jit import njit
 
 
 @njit()
+def _dot3(u0, u1, u2, v0, v1, v2):
+    """A 3-vector dot product as numpy's einsum adds it, (0 + 2) + 1: the same bits."""
+    return u0 * v0 + u2 * v2 + u1 * v1
+
+
+@njit()
+def _cumulate_twice(f: np.ndarray, s: np.ndarray, a: int) -> np.ndarray:
+    """:func:`rodforce.solver.model.rod.double_integral` of ``f`` (n, m), the same
+    operations in the same order."""
+    n, m = f.shape
+    c1 = np.empty((n, m))
+    c2 = np.empty((n, m))
+    c1[0] = 0.0
+    c2[0] = 0.0
+    for i in range(1, n):
+        h = 0.5 * (s[i] - s[i - 1])
+        for j in range(m):
+            c1[i, j] = c1[i - 1, j] + h * (f[i, j] + f[i - 1, j])
+            c2[i, j] = c2[i - 1, j] + h * (c1[i, j] + c1[i - 1, j])
+    out = np.empty((n, m))
+    for i in range(n):
+        ds = s[i] - s[a]
+        for j in range(m):
+            out[i, j] = (c2[i, j] - c2[a, j]) - c1[a, j] * ds
+    return out
+
+
+@njit()
 def design_nkd(s: np.ndarray, a: int, t: np.ndarray, p: np.ndarray, inv_ei: np.ndarray,
                pk: np.ndarray, sk: np.ndarray) -> np.ndarray:
     """``A`` as (n, d, K, d): rows node × coordinate, columns force × component.
@@ -37,9 +65,9 @@ def design_nkd(s: np.ndarray, a: int, t: np.ndarray, p: np.ndarray, inv_ei: np.n
     for i in range(n):
         for k in range(K):
             w = (1.0 if s[i] > sk[k] else 0.0) * inv_ei[i]
-            if d == 3:  # as numpy's einsum adds them, (0 + 2) + 1: the same bits
-                tb = (t[i, 0] * (pk[k, 0] - p[i, 0]) + t[i, 2] * (pk[k, 2] - p[i, 2])
-                      + t[i, 1] * (pk[k, 1] - p[i, 1]))
+            if d == 3:
+                tb = _dot3(t[i, 0], t[i, 1], t[i, 2], pk[k, 0] - p[i, 0], pk[k, 1] - p[i, 1],
+                           pk[k, 2] - p[i, 2])
             else:
                 tb = 0.0
                 for c in range(d):
@@ -51,26 +79,52 @@ def design_nkd(s: np.ndarray, a: int, t: np.ndarray, p: np.ndarray, inv_ei: np.n
                     if r == c:
                         v -= tb
                     B[i, k, r, c] = v * w
-    # c1 = cumtrapz(B), c2 = cumtrapz(c1), both from 0 at node 0 (as rod.cumtrapz0).
-    c1 = np.empty_like(B)
-    c2 = np.empty_like(B)
-    c1[0] = 0.0
-    c2[0] = 0.0
-    for i in range(1, n):
-        h = 0.5 * (s[i] - s[i - 1])
-        for k in range(K):
-            for r in range(d):
-                for c in range(d):
-                    c1[i, k, r, c] = c1[i - 1, k, r, c] + h * (B[i, k, r, c] + B[i - 1, k, r, c])
-                    c2[i, k, r, c] = c2[i - 1, k, r, c] + h * (c1[i, k, r, c]
-                                                               + c1[i - 1, k, r, c])
+    P = _cumulate_twice(B.reshape(n, K * d * d), s, a).reshape(n, K, d, d)
     out = np.empty((n, d, K, d))
     for i in range(n):
-        ds = s[i] - s[a]
         for k in range(K):
             for r in range(d):
                 for c in range(d):
-                    out[i, r, k, c] = (c2[i, k, r, c] - c2[a, k, r, c]) - c1[a, k, r, c] * ds
+                    out[i, r, k, c] = P[i, k, r, c]
+    return out
+
+
+@njit()
+def position_jacobian_ndk(s: np.ndarray, a: int, t: np.ndarray, inv_ei: np.ndarray,
+                          tk: np.ndarray, sk: np.ndarray, forces: np.ndarray) -> np.ndarray:
+    """:meth:`RodModel.position_jacobian_s` as (n, d, K): ``p''_i`` per unit move of
+    force k along the shape, ``(t̃_k (t_i·F_k) − F_k (t_i·t̃_k)) λ_ik / EI_i``,
+    integrated twice from the anchor.
+
+    Parameters
+    ----------
+    t : (n, d) the linearization's unit tangents; tk : (K, d) those at the contacts
+    sk : (K,) contact arclengths, mm; forces : (K, d) mN; s, a, inv_ei as
+    :func:`design_nkd`
+    """
+    n, d = t.shape
+    K = sk.shape[0]
+    dpp = np.empty((n, K * d))
+    for i in range(n):
+        for k in range(K):
+            if d == 3:
+                tF = _dot3(t[i, 0], t[i, 1], t[i, 2], forces[k, 0], forces[k, 1], forces[k, 2])
+                tt = _dot3(t[i, 0], t[i, 1], t[i, 2], tk[k, 0], tk[k, 1], tk[k, 2])
+            else:
+                tF = 0.0
+                tt = 0.0
+                for c in range(d):
+                    tF += t[i, c] * forces[k, c]
+                    tt += t[i, c] * tk[k, c]
+            w = (1.0 if s[i] > sk[k] else 0.0) * inv_ei[i]
+            for c in range(d):
+                dpp[i, k * d + c] = (tk[k, c] * tF - forces[k, c] * tt) * w
+    J = _cumulate_twice(dpp, s, a)
+    out = np.empty((n, d, K))
+    for i in range(n):
+        for k in range(K):
+            for c in range(d):
+                out[i, c, k] = J[i, k * d + c]
     return out
 
 
@@ -132,3 +186,5 @@ def warm_up() -> None:
         design_nkd(s, 3, np.ones((4, d)), np.zeros((4, d)), np.ones(4), np.ones((1, d)),
                    np.ones(1))
         unit_tangents(np.ones((4, d)) * s[:, None], s)
+        position_jacobian_ndk(s, 3, np.ones((4, d)), np.ones(4), np.ones((1, d)), np.ones(1),
+                              np.ones((1, d)))

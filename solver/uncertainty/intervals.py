@@ -236,7 +236,7 @@ taken as 9.5° (tests/solver/test_intervals.py checks the covering)."""
 
 
 def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0, *,
-                    inside):
+                    inside, also=None):
     """Range (lo, hi) of ``|F|`` over the profile set, ``F`` the leading ``d`` of the
     set's coordinates (``extra`` trailing ones, e.g. a position shift, are free).
 
@@ -255,6 +255,10 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
     estimate) cannot hold the maximum, one along which ``inside`` lies below
     the uncut minimum along ĉ cannot raise the minimum; for a set small beside |F| that
     leaves a few directions around ĉ.
+
+    ``also`` (C, d + extra), other objectives over the same set solved in the same
+    batch: then a third result (C, 2), each one's [lo, hi] as
+    :func:`interval` with ``each`` (nan where its closed form fails).
     """
     c_hat = np.asarray(c_hat, float)
     d = len(c_hat)
@@ -279,11 +283,16 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
     margin = 1e-6 * (1.0 + float(np.max(np.abs(along), initial=0.0)))
     top_floor = float(np.max(along, initial=-np.inf)) - margin
     first = keep & (upper > top_floor)
-    lo, hi = _each_end(S, center, r2, np.vstack([one, grid[first]]), G, h, A, b, P,
-                       np.r_[half[0], half[1:][first]])
+    c = np.vstack([one, grid[first]])
+    rest = np.zeros((0, len(one))) if also is None else np.asarray(also, float)
+    lo, hi = interval(S, center, r2, np.vstack([c, rest]), G, h, A, b, P, each=True)
+    others = np.stack([lo[len(c):], hi[len(c):]], 1)
+    lo, hi = _with_ellipsoid_ends(lo[:len(c)], hi[:len(c)], c, center,
+                                  np.r_[half[0], half[1:][first]])
     second = keep & ~first & (along > float(np.max(lo)) - margin)
     if second.any():
-        lo2, hi2 = _each_end(S, center, r2, grid[second], G, h, A, b, P, half[1:][second])
+        lo2, hi2 = interval(S, center, r2, grid[second], G, h, A, b, P, each=True)
+        lo2, hi2 = _with_ellipsoid_ends(lo2, hi2, grid[second], center, half[1:][second])
         at = np.r_[0, 1 + np.flatnonzero(first), 1 + np.flatnonzero(second)]
         order = np.argsort(at, kind="stable")
         lo, hi = np.r_[lo, lo2][order], np.r_[hi, hi2][order]
@@ -297,13 +306,14 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
     if lo_best > 0.0 and int(np.argmax(lo)) > 0 and d == 3:
         lo_best = _nearest(S, center, r2, c[int(np.argmax(lo)), :d], lo_best, G, h, A, b, P,
                            extra)
-    return max(lo_best, 0.0), max(top / COVER_COS[d], float(hi[0]), 0.0)
+    ends = max(lo_best, 0.0), max(top / COVER_COS[d], float(hi[0]), 0.0)
+    return ends if also is None else (*ends, others)
 
 
-def _each_end(S, center, r2, c, G, h, A, b, P, half_c):
-    """:func:`interval` of each direction (C, ·) with both ends, where either end's closed
-    form fails on rounding the ellipsoid's own extremes (half-extents ``half_c``)."""
-    lo, hi = interval(S, center, r2, c, G, h, A, b, P, each=True)
+def _with_ellipsoid_ends(lo, hi, c, center, half_c):
+    """Each direction's (C, ·) ends ``lo``, ``hi`` from :func:`interval`, the
+    ellipsoid's own extremes (half-extents ``half_c``) where either end's closed form
+    failed on rounding."""
     bad = ~(np.isfinite(lo) & np.isfinite(hi))
     if bad.any():
         lo = np.where(bad, c @ center - half_c, lo)

@@ -85,9 +85,14 @@ def profiled_intervals(
         G, h, A, b = rows_for[k]
         G, A = _lift(G, d), None if A is None else _lift(A, d)
         S, center, r2, P = profile_set(Hinv, x_free, idx, np.r_[f_hat, 0.0], sigma2)
-        mags[k] = magnitude_range(S, center, r2, c_hat, G, h, A, b, P=P, extra=1,
-                                  inside=np.r_[f_hat, 0.0])
-        lo, hi = checked_interval(S, center, r2, np.eye(d + 1)[d], G, h, A, b, P=P)
+        # The shift's range is solved in the magnitude's first batch (the same numbers
+        # as alone); only where its closed form fails does checked_interval take over.
+        m_lo, m_hi, shift = magnitude_range(S, center, r2, c_hat, G, h, A, b, P=P, extra=1,
+                                            inside=np.r_[f_hat, 0.0], also=np.eye(d + 1)[d:])
+        mags[k] = m_lo, m_hi
+        lo, hi = shift[0]
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            lo, hi = checked_interval(S, center, r2, np.eye(d + 1)[d], G, h, A, b, P=P)
         pos[k] = s_hat[k] + lo, s_hat[k] + hi
     return mags, np.clip(pos, float(search[0]), float(search[1]))
 

@@ -46,3 +46,22 @@ def test_compiled_tangents_equal_numpy_gradient(d, uniform):
     t = np.gradient(points, s, axis=0, edge_order=2)
     reference = t / np.linalg.norm(t, axis=1, keepdims=True)
     np.testing.assert_allclose(rod_jit.unit_tangents(points, s), reference, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize(("family", "anchor"), [("planar", "free"), ("3d", "known")])
+def test_compiled_position_jacobian_equals_numpy(cases, family, anchor, monkeypatch):
+    case = cases(305, 1, family)[0]
+    points = case.noisy_points(0.1, np.random.default_rng(5))
+    model = build_model(problem_from_case(case, points, method="known", anchor=anchor))
+    if not jit.CACHED:
+        pytest.skip("numba has no cache here: the numpy path serves")
+    lin = model.first_linearization()
+    s_forces = np.array([0.0, 0.41 * float(model.s[-1]), float(model.s[-1]) + 1.0])
+    forces = np.random.default_rng(6).normal(0.0, 30.0, (3, model.dim))
+    compiled = model.position_jacobian_s(lin, s_forces, forces)
+    monkeypatch.setattr(jit, "CACHED", False)
+    reference = model.position_jacobian_s(lin, s_forces, forces)
+    assert compiled.shape == reference.shape == (model.n * model.dim, 3)
+    np.testing.assert_allclose(compiled, reference, rtol=0,
+                               atol=1e-13 * np.abs(reference).max())
+    assert np.all(compiled[:, 2] == 0.0)  # beyond the last node: no moment to move
