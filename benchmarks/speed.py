@@ -28,10 +28,11 @@ windows of 8 frames, ``global``, ≤ 2 forces) on a simulated sequence
 (:mod:`rodforce.solver.evaluation.sequences`) against ``rodforce.estimate`` on the same
 frames one by one (interleaved frame by frame; the first frame of each is a warm-up).
 
-``--baseline REV`` first times git revision REV's code on the same frames with the same
-settings (a temporary worktree, :mod:`benchmarks.baseline`) and adds a table of CPU
-medians now ÷ baseline; the global method's own split of each frame (grid, search,
-polish, count rule, final fit with its intervals) is tabled too.
+``--baseline REV`` times git revision REV's code on the same frames with the same
+settings (a temporary worktree, :mod:`benchmarks.baseline`) before and after this code,
+and adds a table of CPU medians now ÷ the mean of the baseline's two (the machine's
+speed drifts within minutes); the global method's own split of each frame (grid,
+search, polish, count rule, final fit with its intervals) is tabled too.
 """
 
 from __future__ import annotations
@@ -345,25 +346,32 @@ def _stage_lines(cells: dict, args, columns: tuple[Column, ...]) -> list[str]:
             "", "| frames | anchor | method | stages | sum |", "|---|---|---|---|---|", *rows]
 
 
-def baseline_lines(cells: dict, base: dict, rev: str, args,
+def baseline_lines(cells: dict, bases: list[dict], rev: str, args,
                    columns: tuple[Column, ...]) -> list[str]:
-    """Now against the baseline revision on the same frames: median CPU ms and ratio."""
+    """Now against the baseline revision on the same frames: median CPU ms and ratio.
+
+    The baseline is timed before and after this code (``bases``, in that order), and the
+    ratio taken against the mean of its two medians: a shared machine's speed drifts by
+    up to 1.5× within minutes, and the two baseline figures show by how much it did."""
     lines = ["", f"## Against the baseline {rev} (same frames, same run): CPU medians "
-             "now / baseline (ms), now ÷ baseline", "",
+             "now / baseline (ms; the baseline timed before and after), now ÷ the "
+             "baseline's mean", "",
              "| frames | anchor | " + " | ".join(c.title for c in columns) + " |",
              "|---|---|" + "---|" * len(columns)]
     for dim in args.dims:
         for anchor in args.anchors:
             row = []
             for c in columns:
-                now, was = cells.get((dim, anchor, c.key)), base["cells"].get(
-                    f"{dim}|{anchor}|{c.key}")
-                if now is None or was is None or not now.cpu or not was["cpu"]:
+                now = cells.get((dim, anchor, c.key))
+                was = [b["cells"].get(f"{dim}|{anchor}|{c.key}") for b in bases]
+                if now is None or not now.cpu or any(w is None or not w["cpu"] for w in was):
                     row.append("–")
                     continue
-                n = min(len(now.cpu), len(was["cpu"]))
-                a, b = float(np.median(now.cpu[:n])), float(np.median(was["cpu"][:n]))
-                row.append(f"{a:.1f} / {b:.1f} = {a / b:.2f}×")
+                n = min([len(now.cpu)] + [len(w["cpu"]) for w in was])
+                a = float(np.median(now.cpu[:n]))
+                b = [float(np.median(w["cpu"][:n])) for w in was]
+                shown = " & ".join(f"{v:.1f}" for v in b)
+                row.append(f"{a:.1f} / ({shown}) = {a / float(np.mean(b)):.2f}×")
             lines.append(f"| {dim}D | {anchor} | " + " | ".join(row) + " |")
     return lines
 
@@ -413,7 +421,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
-    base, base_rev = None, None
+    bases: list[dict] = []
+    base_rev, child = None, []
     if args.baseline:
         raw = list(sys.argv[1:] if argv is None else argv)
         child = [a for i, a in enumerate(raw) if a not in ("--baseline", "--save")
@@ -421,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
         base_rev = revision(args.baseline)
         print(f"timing the baseline {base_rev} first", file=sys.stderr, flush=True)
         with checkout(args.baseline) as pkg:
-            base = run_child(pkg, Path(__file__).resolve(), child)
+            bases.append(run_child(pkg, Path(__file__).resolve(), child))
     load_methods()
     columns = tuple(c for c in COLUMNS if c.key in args.columns
                     and (c.method in METHODS or c.method == "known"))
@@ -452,9 +461,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(_as_json(cells, streams)))
         return 0
+    if args.baseline:
+        print(f"timing the baseline {base_rev} again", file=sys.stderr, flush=True)
+        with checkout(args.baseline) as pkg:
+            bases.append(run_child(pkg, Path(__file__).resolve(), child))
     lines = report(cells, streams, args, columns)
-    if base is not None:
-        lines += baseline_lines(cells, base, base_rev, args, columns)
+    if bases:
+        lines += baseline_lines(cells, bases, base_rev, args, columns)
     lines += ["", f"Wall time of the run: {time.perf_counter() - t0:.0f} s."]
     print("\n".join(lines))
     if args.save:
