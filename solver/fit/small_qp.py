@@ -50,6 +50,59 @@ def _daqp(H: np.ndarray, f: np.ndarray, G: np.ndarray | None, h: np.ndarray | No
     return x if exitflag > 0 else None
 
 
+@dataclass
+class ScaledQP:
+    """The objective ``½ xᵀ H x − gᵀ x`` prepared once for many constraint sets (the
+    sides, sliding signs and normal directions tried on one support).
+
+    Jacobi scaling x = D y: tangential columns are orders of magnitude weaker than
+    normal ones, and the active-set solver is happier with a unit diagonal; H is made
+    symmetric and given a tiny ridge for semidefinite cases.
+    """
+
+    H: np.ndarray
+    g: np.ndarray
+    D: np.ndarray
+    Hs: np.ndarray
+    g_s: np.ndarray
+
+    @classmethod
+    def of(cls, H: np.ndarray, g: np.ndarray) -> ScaledQP:
+        n = len(g)
+        diag = np.diag(H).copy()
+        D = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
+        Hs = 0.5 * (H + H.T) * D[:, None] * D[None, :]
+        Hs = Hs + np.eye(n) * 1e-12
+        return cls(H, g, D, Hs, g * D)
+
+    def solve(self, G: np.ndarray | None = None, h: np.ndarray | None = None,
+              A: np.ndarray | None = None, b: np.ndarray | None = None,
+              backends: tuple[str, ...] = ("daqp", "clarabel")) -> QPSolution:
+        """:func:`solve_small_qp` with these constraints."""
+        H, g, D = self.H, self.g, self.D
+        if (G is None or len(G) == 0) and (A is None or len(A) == 0):
+            x, *_ = np.linalg.lstsq(H, g, rcond=None)
+            return QPSolution(x, _objective(H, g, x), "optimal", "lstsq")
+        G = None if G is None or len(G) == 0 else G * D[None, :]
+        h = None if G is None else h
+        A = None if A is None or len(A) == 0 else A * D[None, :]
+        b = None if A is None else b
+        for backend in backends:
+            try:
+                if backend == "daqp":
+                    y = _daqp(self.Hs, -self.g_s, G, h, A, b)
+                else:  # interior-point backends want CSC matrices
+                    P_, G_, A_ = (None if M is None else sps.csc_matrix(M)
+                                  for M in (self.Hs, G, A))
+                    y = qpsolvers.solve_qp(P_, -self.g_s, G_, h, A_, b, solver=backend)
+            except Exception:  # a backend error means: try the next one
+                y = None
+            x = None if y is None else y * D
+            if x is not None and np.all(np.isfinite(x)):
+                return QPSolution(x, _objective(H, g, x), "optimal", backend)
+        return QPSolution(None, np.inf, "failed", backends[-1])
+
+
 def solve_small_qp(
     H: np.ndarray,
     g: np.ndarray,
@@ -59,32 +112,8 @@ def solve_small_qp(
     b: np.ndarray | None = None,
     backends: tuple[str, ...] = ("daqp", "clarabel"),
 ) -> QPSolution:
-    """Solve the QP; H is made symmetric and given a tiny ridge for semidefinite cases."""
-    n = len(g)
+    """Solve the QP (see :class:`ScaledQP`)."""
     if (G is None or len(G) == 0) and (A is None or len(A) == 0):
         x, *_ = np.linalg.lstsq(H, g, rcond=None)
         return QPSolution(x, _objective(H, g, x), "optimal", "lstsq")
-    # Jacobi scaling x = D y: tangential columns are orders of magnitude weaker than
-    # normal ones, and the active-set solver is happier with a unit diagonal.
-    diag = np.diag(H).copy()
-    D = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
-    Hs = 0.5 * (H + H.T) * D[:, None] * D[None, :]
-    Hs = Hs + np.eye(n) * 1e-12
-    g_s = g * D
-    G = None if G is None or len(G) == 0 else G * D[None, :]
-    h = None if G is None else h
-    A = None if A is None or len(A) == 0 else A * D[None, :]
-    b = None if A is None else b
-    for backend in backends:
-        try:
-            if backend == "daqp":
-                y = _daqp(Hs, -g_s, G, h, A, b)
-            else:  # interior-point backends want CSC matrices
-                P_, G_, A_ = (None if M is None else sps.csc_matrix(M) for M in (Hs, G, A))
-                y = qpsolvers.solve_qp(P_, -g_s, G_, h, A_, b, solver=backend)
-        except Exception:  # a backend error means: try the next one
-            y = None
-        x = None if y is None else y * D
-        if x is not None and np.all(np.isfinite(x)):
-            return QPSolution(x, _objective(H, g, x), "optimal", backend)
-    return QPSolution(None, np.inf, "failed", backends[-1])
+    return ScaledQP.of(H, g).solve(G, h, A, b, backends)

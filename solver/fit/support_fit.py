@@ -16,7 +16,9 @@ from typing import NamedTuple
 import numpy as np
 
 from rodforce.constraints.friction import FrictionCone, SlidingDirection, tangential_normal
-from rodforce.solver.fit.small_qp import solve_small_qp
+from rodforce.solver import jit
+from rodforce.solver.fit import normals_jit
+from rodforce.solver.fit.small_qp import ScaledQP
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
 from rodforce.solver.model.rod import Linearization, RodModel
 from rodforce.solver.uncertainty.intervals import (
@@ -174,6 +176,10 @@ def normal_directions_2d(tangents: np.ndarray, sides: tuple[int, ...]) -> np.nda
 
 
 def _unit_normals(forces: np.ndarray, tangents: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    if jit.CACHED:  # the same operations, compiled (normals_jit)
+        return normals_jit.unit_normals(np.ascontiguousarray(forces, dtype=float),
+                                        np.ascontiguousarray(tangents, dtype=float),
+                                        np.ascontiguousarray(fallback, dtype=float))
     _, fn = tangential_normal(forces, tangents)
     nrm = np.linalg.norm(fn, axis=1, keepdims=True)
     out = np.where(nrm > 1e-12, fn / np.maximum(nrm, 1e-300), fallback)
@@ -182,6 +188,8 @@ def _unit_normals(forces: np.ndarray, tangents: np.ndarray, fallback: np.ndarray
 
 
 def _any_perpendicular(tangents: np.ndarray) -> np.ndarray:
+    if jit.CACHED:  # the same operations, compiled (normals_jit)
+        return normals_jit.any_perpendicular(np.ascontiguousarray(tangents, dtype=float))
     seed = np.eye(tangents.shape[1])[np.argmin(np.abs(tangents), axis=1)]
     v = seed - np.einsum("kd,kd->k", seed, tangents)[:, None] * tangents
     return v / np.linalg.norm(v, axis=1, keepdims=True)
@@ -216,6 +224,7 @@ def constrained_forces(
     """
     K, d = tangents.shape
     best: _QPResult | None = None
+    qp = ScaledQP.of(H, g)  # one objective for every constraint set tried below
     if d == 2:
         side_choices = (1, -1) if friction.mu is not None else (1,)
         side_sets = patterns or [
@@ -235,7 +244,8 @@ def constrained_forces(
                 break  # every remaining pattern is bounded below by the incumbent
             sg, sides = side_sets[i]
             U = normal_directions_2d(tangents, sides)
-            res = _solve_pattern(H, g, tangents, U, friction, sliding, sg, (sg, sides))
+            res = _solve_pattern(qp, tangents, U, friction, sliding.linear_rows(tangents, sg),
+                                 (sg, sides))
             if res is not None and (best is None or res.objective < best.objective - 1e-12):
                 best = res
         return best
@@ -248,7 +258,7 @@ def constrained_forces(
         starts.append(_normal_plane_fit(H, g, tangents))
     for sg in sliding.signs() if patterns is None else [p[0] for p in patterns]:
         for start in starts:
-            res = _iterate_normals(H, g, tangents, friction, sliding, sg, start)
+            res = _iterate_normals(qp, tangents, friction, sliding, sg, start)
             if res is not None and (best is None or res.objective < best.objective - 1e-12):
                 best = res
     return best
@@ -268,13 +278,15 @@ def _normal_plane_fit(H: np.ndarray, g: np.ndarray, tangents: np.ndarray) -> np.
     return (P @ y).reshape(K, d)
 
 
-def _iterate_normals(H, g, tangents, friction, sliding, sg, start) -> _QPResult | None:
+def _iterate_normals(qp: ScaledQP, tangents, friction, sliding, sg, start
+                     ) -> _QPResult | None:
     """Fix each normal direction, solve the QP, re-aim the normals at the result."""
     K, d = tangents.shape
     U = _unit_normals(start, tangents, _any_perpendicular(tangents))
     res = None
+    rows = sliding.linear_rows(tangents, sg)
     for _ in range(20):
-        cand = _solve_pattern(H, g, tangents, U, friction, sliding, sg, (sg, None))
+        cand = _solve_pattern(qp, tangents, U, friction, rows, (sg, None))
         if cand is None:
             break
         res = cand
@@ -323,12 +335,15 @@ def _pattern_bounds(H, g, x_free, tangents, side_sets, with_sides: bool) -> np.n
     return out
 
 
-def _solve_pattern(H, g, tangents, U, friction, sliding, sign, pattern) -> _QPResult | None:
+def _solve_pattern(qp: ScaledQP, tangents, U, friction, sliding_rows, pattern
+                   ) -> _QPResult | None:
+    """The QP with the inner friction cones of normal directions U (K, d) and the
+    sliding rule's rows ``sliding_rows`` (G, h, A, b) for the pattern's sign."""
     Gf, hf = friction.linear_rows(tangents, U)
-    Gs, hs, Aeq, beq = sliding.linear_rows(tangents, sign)
+    Gs, hs, Aeq, beq = sliding_rows
     G = np.vstack([Gf, Gs])
     h = np.concatenate([hf, hs])
-    sol = solve_small_qp(H, g, G, h, Aeq, beq)
+    sol = qp.solve(G, h, Aeq, beq)
     if sol.x is None:
         return None
     return _QPResult(sol.x, sol.objective, G, h, Aeq, sol.backend, pattern, U)

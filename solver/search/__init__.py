@@ -13,11 +13,13 @@
 
 
 def warm_up() -> None:
-    """Compile, or load from numba's cache, every kernel of the exact search, so that no
-    request pays for it (~1.5 s from the cache; ~30–60 s the first time on a machine)."""
+    """Compile, or load from numba's cache, every kernel (the exact search's, the rod
+    design's, the fits' normal directions), so that no request pays for it (~1.5 s from
+    the cache; ~30–60 s the first time on a machine)."""
     import numpy as np
 
     from rodforce.solver import jit
+    from rodforce.solver.fit import normals_jit
     from rodforce.solver.fit.batch_qp import COMPILED_FROM, solve_faces
     from rodforce.solver.model import rod_jit
     from rodforce.solver.search import dual_jit, schur_jit
@@ -27,5 +29,6 @@ def warm_up() -> None:
     schur_jit.warm_up()
     dual_jit.warm_up()
     rod_jit.warm_up()
+    normals_jit.warm_up()
     B = COMPILED_FROM  # a batch that takes the compiled face enumeration
     solve_faces(np.eye(4)[None].repeat(B, 0), np.ones((B, 4)), 2, 2, 0.3, [1, -1], False)
