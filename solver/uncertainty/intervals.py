@@ -128,10 +128,25 @@ def interval(S, center, r2, c, G, h, A=None, b=None, P=None, each=False):
     solved in closed form (:func:`_extremes`, every end and all subsets of one size
     in one batch) and the best feasible one kept.
     """
+    single = np.ndim(c) == 1
+    c, S, center, G, h, A, b, P, tol = _prepared(S, center, c, G, h, A, b, P)
+    # maximize each: the his, then minus the los
+    best = _maxima(P, S, center, r2, np.concatenate([c, -c]), G, h, A, b, tol)
+    hi, lo = best[:len(c)], -best[len(c):]
+    if each:
+        return np.where(np.isfinite(lo), lo, np.nan), np.where(np.isfinite(hi), hi, np.nan)
+    if not (np.all(np.isfinite(hi)) and np.all(np.isfinite(lo))):
+        lo, hi = np.full(len(c), np.nan), np.full(len(c), np.nan)
+    if single:
+        return float(lo[0]), float(hi[0])
+    return lo, hi
+
+
+def _prepared(S, center, c, G, h, A, b, P):
+    """:func:`interval`'s arguments as arrays: c (C, d), the rows, P = S⁻¹ made
+    symmetric, and the feasibility tolerance."""
     d = len(center)
-    c = np.asarray(c, float)
-    single = c.ndim == 1
-    c = c.reshape(-1, d)
+    c = np.asarray(c, float).reshape(-1, d)
     A = np.zeros((0, d)) if A is None else np.asarray(A, float).reshape(-1, d)
     b = np.zeros(0) if b is None else np.asarray(b, float).reshape(-1)
     G = np.asarray(G, float).reshape(-1, d)
@@ -139,7 +154,16 @@ def interval(S, center, r2, c, G, h, A=None, b=None, P=None, each=False):
     tol = 1e-7 * (1 + np.abs(center).max())
     P = np.linalg.inv(S) if P is None else np.asarray(P, float)
     P = 0.5 * (P + P.T)
-    ends = np.concatenate([c, -c])  # maximize each: the his, then minus the los
+    return c, S, center, G, h, A, b, P, tol
+
+
+def _maxima(P, S, center, r2, ends, G, h, A, b, tol):
+    """max ``ends[e]·x`` over the cut ellipsoid for each objective (E,), −inf where no
+    subset gives a feasible point: every subset of every size in closed form
+    (:func:`_extremes`), all objectives and subsets of one size in one batch. Each
+    objective's value is its own (the batch is elementwise), whatever else is solved
+    with it."""
+    d = len(center)
     best = np.full(len(ends), -np.inf)
     todo = np.arange(len(ends))
     for m in range(0, min(len(G), d) + 1):
@@ -165,14 +189,15 @@ def interval(S, center, r2, c, G, h, A=None, b=None, P=None, each=False):
         np.maximum.at(best, which, val)
         if m == 0:  # an end whose ellipsoid extreme is feasible is optimal there
             todo = np.flatnonzero(~np.isfinite(best))
-    hi, lo = best[:len(c)], -best[len(c):]
-    if each:
-        return np.where(np.isfinite(lo), lo, np.nan), np.where(np.isfinite(hi), hi, np.nan)
-    if not (np.all(np.isfinite(hi)) and np.all(np.isfinite(lo))):
-        lo, hi = np.full(len(c), np.nan), np.full(len(c), np.nan)
-    if single:
-        return float(lo[0]), float(hi[0])
-    return lo, hi
+    return best
+
+
+def lower_ends(S, center, r2, c, G, h, A=None, b=None, P=None):
+    """The lower ends only of :func:`interval` with ``each`` (C,): the same numbers,
+    for half the work."""
+    c, S, center, G, h, A, b, P, tol = _prepared(S, center, c, G, h, A, b, P)
+    lo = -_maxima(P, S, center, r2, -c, G, h, A, b, tol)
+    return np.where(np.isfinite(lo), lo, np.nan)
 
 
 def checked_interval(S, center, r2, c, G, h, A=None, b=None, P=None):
@@ -344,8 +369,8 @@ def _nearest(S, center, r2, u, value, G, h, A, b, P, extra, rounds=4):
     radius = np.deg2rad(19.0)  # twice the grid's covering angle
     for _ in range(rounds):
         cand = _around(u, radius)
-        lo, _ = interval(S, center, r2, np.hstack([cand, np.zeros((len(cand), extra))]),
-                         G, h, A, b, P, each=True)
+        lo = lower_ends(S, center, r2, np.hstack([cand, np.zeros((len(cand), extra))]),
+                        G, h, A, b, P)
         lo = np.where(np.isfinite(lo), lo, -np.inf)
         j = int(np.argmax(lo))
         if lo[j] > value:
