@@ -27,7 +27,7 @@ the
   QP-only solvers get, at the α that makes it equivalent (α = ρ / λ, λ the SOC multiplier of the
   reference), through CVXPY and, as the matrices CVXPY hands to QP solvers, qpsolvers;
 - (b) the tiny friction QPs of ``known`` and ``global``: recorded as
-  :func:`rodforce.solver.fit.small_qp.solve_small_qp` hands them to qpsolvers (Jacobi-scaled),
+  :mod:`rodforce.solver.fit.small_qp` hands them to DAQP (Jacobi-scaled),
   solved again
   through qpsolvers and through one DPP CVXPY problem per shape;
 - (c) the MIQP of :mod:`rodforce.solver.search.miqp` on a 5 mm grid, SCIP only, against the exact
@@ -75,6 +75,7 @@ from rodforce.constraints import ConstraintSet  # noqa: E402
 from rodforce.solver.evaluation.runs import problem_from_case, score_result  # noqa: E402
 from rodforce.solver.evaluation.scoring import Summary  # noqa: E402
 from rodforce.solver.evaluation.synthetic import make_cases  # noqa: E402
+from rodforce.solver.fit import small_qp  # noqa: E402
 from rodforce.solver.methods.estimate import build_model, estimate, load_methods  # noqa: E402
 from rodforce.solver.model.design import build_grid_system  # noqa: E402
 from rodforce.solver.model.grid import candidate_grid, noise_sigma_mm  # noqa: E402
@@ -494,21 +495,21 @@ def reference_cost(qp: qpsolvers.Problem, offset: float = 0.0) -> float:
 # -- (b) the tiny friction QPs of known / global ------------------------------------------
 @contextlib.contextmanager
 def recording_small_qps(store: list):
-    """Record every QP that :func:`rodforce.solver.fit.small_qp.solve_small_qp` hands to qpsolvers,
-    as handed
-    (Jacobi-scaled), while the pipeline runs on unchanged."""
-    real = qpsolvers.solve_qp
+    """Record every QP that :mod:`rodforce.solver.fit.small_qp` hands to DAQP (its first
+    backend, called directly), as handed (Jacobi-scaled: ``min ½ xᵀ P x + qᵀ x``), while
+    the pipeline runs on unchanged."""
+    real = small_qp._daqp
 
-    def record(P, q, G=None, h=None, A=None, b=None, *args, **kw):
+    def record(P, q, G=None, h=None, A=None, b=None):
         store.append([None if m is None else m.toarray() if sp.issparse(m) else
                       np.array(m, float) for m in (P, q, G, h, A, b)])
-        return real(P, q, G, h, A, b, *args, **kw)
+        return real(P, q, G, h, A, b)
 
-    qpsolvers.solve_qp = record
+    small_qp._daqp = record
     try:
         yield
     finally:
-        qpsolvers.solve_qp = real
+        small_qp._daqp = real
 
 
 def friction_qps(frame: Frame, cap: int | None) -> list[tuple[str, qpsolvers.Problem]]:
