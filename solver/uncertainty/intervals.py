@@ -308,13 +308,30 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
     margin = 1e-6 * (1.0 + float(np.max(np.abs(along), initial=0.0)))
     top_floor = float(np.max(along, initial=-np.inf)) - margin
     first = keep & (upper > top_floor)
+    # Where the uncut ellipsoid is long in every direction (a barely observable tangential
+    # part, as in 3D), ``upper`` keeps nearly all of them: then the ones nearest the
+    # estimate are solved first, and the others only where a dual bound of their cut
+    # maximum (:func:`_dual_bounds`) reaches the top found so far, or their minimum can
+    # still beat the best one found. A direction dropped so cannot hold either end.
+    dropped = np.zeros_like(first)
+    later = np.zeros_like(first)
+    if first.sum() > PRUNE_FROM and np.size(G):
+        idx = np.flatnonzero(first)
+        later[idx[np.argsort(-along[idx], kind="stable")[NEAREST_FIRST:]]] = True
+        first &= ~later
     c = np.vstack([one, grid[first]])
     rest = np.zeros((0, len(one))) if also is None else np.asarray(also, float)
     lo, hi = interval(S, center, r2, np.vstack([c, rest]), G, h, A, b, P, each=True)
     others = np.stack([lo[len(c):], hi[len(c):]], 1)
     lo, hi = _with_ellipsoid_ends(lo[:len(c)], hi[:len(c)], c, center,
                                   np.r_[half[0], half[1:][first]])
-    second = keep & ~first & (along > float(np.max(lo)) - margin)
+    if later.any():
+        top_now = float(np.max(hi[1:], initial=-np.inf))
+        bound = np.full(len(grid), np.inf)
+        bound[later] = _dual_bounds(P, center, r2, grid[later], G, h, A, b)
+        dropped = later & (bound < top_now - margin) & (along < float(np.max(lo)) - margin)
+        later &= ~dropped
+    second = (keep & ~first & ~dropped & (along > float(np.max(lo)) - margin)) | later
     if second.any():
         lo2, hi2 = interval(S, center, r2, grid[second], G, h, A, b, P, each=True)
         lo2, hi2 = _with_ellipsoid_ends(lo2, hi2, grid[second], center, half[1:][second])
@@ -325,7 +342,7 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
     keep = first
     c = np.vstack([one, grid[keep]])
     top = max(float(np.max(hi[1:], initial=-np.inf)),
-              float(np.max(upper[~keep], initial=-np.inf)))
+              float(np.max(upper[~keep & ~dropped], initial=-np.inf)))
     lo_best = float(np.max(lo))
     # A grid direction beat ĉ: refine there (3D only; 2D's 5° steps lose little).
     if lo_best > 0.0 and int(np.argmax(lo)) > 0 and d == 3:
@@ -333,6 +350,72 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
                            extra)
     ends = max(lo_best, 0.0), max(top / COVER_COS[d], float(hi[0]), 0.0)
     return ends if also is None else (*ends, others)
+
+
+PRUNE_FROM = 48
+"""More directions than this left by ``upper`` take the dual bounds (2D keeps a few)."""
+NEAREST_FIRST = 24
+"""Directions nearest the estimate solved before the dual bounds (the top was among them
+on every 3D frame of ``benchmarks/speed.py`` looked at)."""
+DUAL_SWEEPS = 2
+"""Coordinate sweeps of :func:`_dual_bounds` (on 3D frames two left the bound within 1e-12
+of the cut maximum for all but a few directions)."""
+
+
+def _dual_bounds(P, center, r2, dirs, G, h, A, b) -> np.ndarray:
+    """Upper bounds (C,) of max ``d·x`` over the ellipsoid ``(x − center)ᵀ P⁻¹ (x −
+    center) ≤ r2`` cut by ``G x ≤ h``, ``A x = b``, for each direction d of ``dirs``.
+
+    Weak duality: for any λ ≥ 0 (and any ν) the Lagrangian's maximum over the ellipsoid,
+    ``φ(λ, ν) = q·center + √(r2 qᵀ P q) + λ·h + ν·b`` with ``q = d − Gᵀλ − Aᵀν``, bounds
+    the cut maximum from above. Coordinate descent lowers it, batched over the directions:
+    along one multiplier φ is ``φ₀ + βα + √(r2 (A₀ − 2B₀α + C₀α²))``, whose minimum is
+    ``α = (B₀ − β √((C₀A₀ − B₀²)/κ)) / C₀`` with ``κ = r2 C₀ − β²`` (where κ ≤ 0 it falls
+    all the way to the bound λ = 0), clipped to λ ≥ 0. Every value taken is a valid bound
+    and the least is returned, widened by its own rounding. Only which directions are
+    solved depends on it.
+    """
+    D = dirs.shape[1]
+    G = np.asarray(G, float).reshape(-1, D)
+    h = np.asarray(h, float).reshape(-1)
+    A = np.zeros((0, D)) if A is None else np.asarray(A, float).reshape(-1, D)
+    b = np.zeros(0) if b is None else np.asarray(b, float).reshape(-1)
+    M = np.vstack([G, A])
+    rhs = np.r_[h, b]
+    ng = len(G)
+    z = np.zeros((len(dirs), len(M)))
+    q = np.array(dirs, float)
+    MPM = np.einsum("jd,jd->j", M @ P, M)
+    Mc = M @ center
+
+    def value(q: np.ndarray, z: np.ndarray, Pq: np.ndarray) -> np.ndarray:
+        s = np.sqrt(r2 * np.maximum(np.einsum("cd,cd->c", q, Pq), 0.0))
+        lin = q @ center + z @ rhs
+        return lin + s + 1e-9 * (np.abs(q) @ np.abs(center) + s + np.abs(z) @ np.abs(rhs))
+
+    Pq = q @ P
+    best = value(q, z, Pq)
+    for _ in range(DUAL_SWEEPS):
+        for j in range(len(M)):
+            A0 = np.maximum(np.einsum("cd,cd->c", q, Pq), 0.0)
+            B0 = Pq @ M[j]
+            beta = rhs[j] - Mc[j]
+            kappa = r2 * MPM[j] - beta * beta
+            if MPM[j] > 0 and kappa > 0:
+                disc = np.maximum(MPM[j] * A0 - B0 * B0, 0.0)
+                alpha = (B0 - beta * np.sqrt(disc / kappa)) / MPM[j]
+            elif j < ng and beta > 0:
+                alpha = np.full(len(q), -np.inf)  # down to λ = 0
+            else:
+                alpha = np.zeros(len(q))
+            if j < ng:
+                alpha = np.maximum(alpha, -z[:, j])
+            alpha = np.where(np.isfinite(alpha), alpha, 0.0)
+            z[:, j] += alpha
+            q -= alpha[:, None] * M[j]
+            Pq = q @ P
+            best = np.minimum(best, value(q, z, Pq))
+    return best
 
 
 def _with_ellipsoid_ends(lo, hi, c, center, half_c):

@@ -6,10 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rodforce.solver.uncertainty import intervals
 from rodforce.solver.uncertainty.intervals import (
     COVER_COS,
     MAGNITUDE_DIRECTIONS,
     MODEL_ERROR_FRACTION,
+    _nearest,
     hull,
     interval,
     lower_ends,
@@ -93,8 +95,8 @@ def test_hull_holds_both() -> None:
 
 
 def _every_kept_direction(S, center, r2, c_hat, G, h, inside):
-    """magnitude_range's ends with every kept direction solved in one pass (2D: no
-    refinement), the definition the two passes must reproduce."""
+    """magnitude_range's ends with every kept direction solved in one pass (and in 3D the
+    same refinement of the lower end), the definition the passes must reproduce."""
     d = len(c_hat)
     P = np.linalg.inv(S)
     grid = MAGNITUDE_DIRECTIONS[d]
@@ -102,10 +104,15 @@ def _every_kept_direction(S, center, r2, c_hat, G, h, inside):
     half = np.sqrt(r2 * np.maximum(np.einsum("ca,ab,cb->c", both, P, both), 0.0))
     upper = grid @ center + half[1:]
     keep = (upper > np.linalg.norm(inside)) | (grid @ inside > c_hat @ center - half[0])
-    lo, hi = interval(S, center, r2, np.vstack([c_hat, grid[keep]]), G, h, P=P, each=True)
+    c = np.vstack([c_hat, grid[keep]])
+    lo, hi = interval(S, center, r2, c, G, h, P=P, each=True)
     top = max(float(np.max(hi[1:], initial=-np.inf)),
               float(np.max(upper[~keep], initial=-np.inf)))
-    return max(float(np.max(lo)), 0.0), max(top / COVER_COS[d], float(hi[0]), 0.0)
+    lo_best = float(np.max(lo))
+    if lo_best > 0.0 and int(np.argmax(lo)) > 0 and d == 3:
+        lo_best = _nearest(S, center, r2, c[int(np.argmax(lo))], lo_best, G, h, None, None,
+                           P, 0)
+    return max(lo_best, 0.0), max(top / COVER_COS[d], float(hi[0]), 0.0)
 
 
 @pytest.mark.parametrize("scale", [3.0, 30.0, 300.0])
@@ -141,3 +148,39 @@ def test_lower_ends_are_the_intervals_lower_ends() -> None:
         c = rng.normal(size=(16, 3))
         lo, _ = interval(S, center, 2.0, c, G, h, each=True)
         np.testing.assert_array_equal(lower_ends(S, center, 2.0, c, G, h), lo)
+
+
+@pytest.mark.parametrize("nearest", [intervals.NEAREST_FIRST, 1])
+@pytest.mark.parametrize("sliding", [None, 1.0])
+def test_dual_bounds_leave_the_3d_range_as_solving_every_direction(sliding, nearest,
+                                                                   monkeypatch) -> None:
+    """3D sets long along the tangent (a barely observable tangential part), cut by the
+    inner friction cone |t·F| ≤ μ u·F and a sliding sign: the directions the dual bounds
+    drop change neither end, also when only the nearest direction is solved first (the
+    top then lies among the bounded ones)."""
+    monkeypatch.setattr(intervals, "NEAREST_FIRST", nearest)
+    rng = np.random.default_rng(31 if sliding is None else 32)
+    checked = 0
+    for _ in range(12):
+        t = rng.normal(size=3)
+        t /= np.linalg.norm(t)
+        u = np.cross(t, rng.normal(size=3))
+        u /= np.linalg.norm(u)
+        w = np.cross(t, u)
+        # Information: little along t, much across it (the shape sees the normal part).
+        S = (10.0 ** rng.uniform(-8, -5)) * np.outer(t, t) + rng.uniform(0.5, 5) * (
+            np.outer(u, u) + rng.uniform(0.3, 3) * np.outer(w, w))
+        mag = 10.0 ** rng.uniform(-0.5, 2.0)  # down to sets larger than |F|
+        center = mag * u + rng.uniform(-0.2, 0.2) * mag * t
+        G = np.stack([t - 0.3 * u, -t - 0.3 * u])
+        if sliding is not None:
+            G = np.vstack([G, -sliding * t])
+            center = mag * u + rng.uniform(0.0, 0.2) * mag * t
+        h = np.zeros(len(G))
+        r2 = float(10.0 ** rng.uniform(0.0, 1.5))
+        c_hat = center / np.linalg.norm(center)
+        want = _every_kept_direction(S, center, r2, c_hat, G, h, center)
+        got = magnitude_range(S, center, r2, c_hat, G, h, P=np.linalg.inv(S), inside=center)
+        assert got == want
+        checked += 1
+    assert checked == 12
