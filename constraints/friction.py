@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def _block_rows(vectors: np.ndarray) -> np.ndarray:
+def block_rows(vectors: np.ndarray) -> np.ndarray:
     """(K, K*d) matrix whose row k holds ``vectors[k]`` in block k."""
     K, d = vectors.shape
     M = np.zeros((K, K * d))
@@ -66,8 +66,8 @@ class FrictionCone:
         K, d = tangents.shape
         if self.mu is None:
             return np.zeros((0, K * d)), np.zeros(0)
-        T = _block_rows(tangents)
-        U = _block_rows(normal_dirs)
+        T = block_rows(tangents)
+        U = block_rows(normal_dirs)
         G = np.vstack([T - self.mu * U, -T - self.mu * U])
         return G, np.zeros(2 * K)
 
@@ -129,7 +129,7 @@ class SlidingDirection:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``G x ≤ h`` and ``A x = b`` for one sign: (G, h, A, b)."""
         K, d = tangents.shape
-        T = _block_rows(tangents)
+        T = block_rows(tangents)
         empty = np.zeros((0, K * d))
         if sign == 0:
             return empty, np.zeros(0), T, np.zeros(K)

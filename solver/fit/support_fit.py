@@ -18,6 +18,7 @@ import numpy as np
 from rodforce.constraints.friction import FrictionCone, SlidingDirection, tangential_normal
 from rodforce.solver import jit
 from rodforce.solver.fit import normals_jit
+from rodforce.solver.fit.inner_cones import InnerCones
 from rodforce.solver.fit.small_qp import ScaledQP
 from rodforce.solver.model.count_rule import SIGMA_FLOOR_MM
 from rodforce.solver.model.rod import Linearization, RodModel
@@ -232,6 +233,7 @@ def constrained_forces(
             for sg in sliding.signs()
             for sides in itertools.product(side_choices, repeat=K)
         ]
+        cones: dict[int, InnerCones] = {}
         # One pattern is solved whatever its bound: the bounds only order and prune.
         order: np.ndarray | range = range(1)
         if len(side_sets) > 1:
@@ -243,9 +245,9 @@ def constrained_forces(
             if best is not None and bounds[i] >= best.objective - 1e-12:
                 break  # every remaining pattern is bounded below by the incumbent
             sg, sides = side_sets[i]
-            U = normal_directions_2d(tangents, sides)
-            res = _solve_pattern(qp, tangents, U, friction, sliding.linear_rows(tangents, sg),
-                                 (sg, sides))
+            if sg not in cones:
+                cones[sg] = InnerCones(qp, tangents, friction, sliding.linear_rows(tangents, sg))
+            res = _solve_pattern(cones[sg], normal_directions_2d(tangents, sides), (sg, sides))
             if res is not None and (best is None or res.objective < best.objective - 1e-12):
                 best = res
         return best
@@ -284,9 +286,9 @@ def _iterate_normals(qp: ScaledQP, tangents, friction, sliding, sg, start
     K, d = tangents.shape
     U = _unit_normals(start, tangents, _any_perpendicular(tangents))
     res = None
-    rows = sliding.linear_rows(tangents, sg)
+    cones = InnerCones(qp, tangents, friction, sliding.linear_rows(tangents, sg))
     for _ in range(20):
-        cand = _solve_pattern(qp, tangents, U, friction, rows, (sg, None))
+        cand = _solve_pattern(cones, U, (sg, None))
         if cand is None:
             break
         res = cand
@@ -335,18 +337,13 @@ def _pattern_bounds(H, g, x_free, tangents, side_sets, with_sides: bool) -> np.n
     return out
 
 
-def _solve_pattern(qp: ScaledQP, tangents, U, friction, sliding_rows, pattern
-                   ) -> _QPResult | None:
-    """The QP with the inner friction cones of normal directions U (K, d) and the
-    sliding rule's rows ``sliding_rows`` (G, h, A, b) for the pattern's sign."""
-    Gf, hf = friction.linear_rows(tangents, U)
-    Gs, hs, Aeq, beq = sliding_rows
-    G = np.vstack([Gf, Gs])
-    h = np.concatenate([hf, hs])
-    sol = qp.solve(G, h, Aeq, beq)
+def _solve_pattern(cones: InnerCones, U, pattern) -> _QPResult | None:
+    """The QP with the inner friction cones of normal directions U (K, d), for the sign
+    ``cones`` was prepared with."""
+    sol, G, h = cones.solve(U)
     if sol.x is None:
         return None
-    return _QPResult(sol.x, sol.objective, G, h, Aeq, sol.backend, pattern, U)
+    return _QPResult(sol.x, sol.objective, G, h, cones.A, sol.backend, pattern, U)
 
 
 TINY = 1e-200

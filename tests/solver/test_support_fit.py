@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rodforce.constraints.friction import FrictionCone, SlidingDirection
+from rodforce.solver.fit.inner_cones import InnerCones
 from rodforce.solver.fit.small_qp import ScaledQP
 from rodforce.solver.fit.support_fit import _solve_pattern, constrained_forces, normal_directions_2d
 from rodforce.solver.uncertainty.intervals import interval
@@ -36,8 +37,9 @@ def test_pruned_side_enumeration_is_exact(seed, K, sliding, mu) -> None:
     best = constrained_forces(H, g, tangents, fr, sl)
     brute = min(
         (
-            _solve_pattern(ScaledQP.of(H, g), tangents, normal_directions_2d(tangents, sides),
-                           fr, sl.linear_rows(tangents, sg), (sg, sides))
+            _solve_pattern(
+                InnerCones(ScaledQP.of(H, g), tangents, fr, sl.linear_rows(tangents, sg)),
+                normal_directions_2d(tangents, sides), (sg, sides))
             for sg in sl.signs()
             for sides in itertools.product((1, -1), repeat=K)
         ),
