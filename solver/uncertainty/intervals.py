@@ -429,16 +429,22 @@ def _with_ellipsoid_ends(lo, hi, c, center, half_c):
     return lo, hi
 
 
+_TURNS = 2 * np.pi * np.arange(8) / 8
+_TURN_COS = np.array([np.cos(t) for t in _TURNS])  # each as a scalar, as _around took them
+_TURN_SIN = np.array([np.sin(t) for t in _TURNS])
+
+
 def _around(u: np.ndarray, radius: float) -> np.ndarray:
-    """Sixteen unit directions (3D) at angles radius/2 and radius around ``u``."""
+    """Sixteen unit directions (3D) at angles radius/2 and radius around ``u``: for each
+    angle a and turn b, ``cos a u + sin a (cos b v + sin b w)`` with (u, v, w) orthonormal."""
     v = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
     v /= np.linalg.norm(v)
     w = np.cross(u, v)
-    out = []
-    for a in (0.5 * radius, radius):
-        for b in 2 * np.pi * np.arange(8) / 8:
-            out.append(np.cos(a) * u + np.sin(a) * (np.cos(b) * v + np.sin(b) * w))
-    return np.array(out)
+    a = (0.5 * radius, radius)
+    ca = np.repeat([np.cos(x) for x in a], 8)[:, None]
+    sa = np.repeat([np.sin(x) for x in a], 8)[:, None]
+    cb, sb = np.tile(_TURN_COS, 2)[:, None], np.tile(_TURN_SIN, 2)[:, None]
+    return ca * u + sa * (cb * v + sb * w)
 
 
 def _nearest(S, center, r2, u, value, G, h, A, b, P, extra, rounds=4):
@@ -450,14 +456,25 @@ def _nearest(S, center, r2, u, value, G, h, A, b, P, extra, rounds=4):
     takes is a lower bound (weak duality), so it never overstates the lower end.
     """
     radius = np.deg2rad(19.0)  # twice the grid's covering angle
-    for _ in range(rounds):
-        cand = _around(u, radius)
-        lo = lower_ends(S, center, r2, np.hstack([cand, np.zeros((len(cand), extra))]),
-                        G, h, A, b, P)
-        lo = np.where(np.isfinite(lo), lo, -np.inf)
+    rings: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # around the current u
+    for left in range(rounds, 0, -1):
+        if radius not in rings:
+            # Around a new u, the rings of every radius the remaining rounds could halve
+            # down to, in one batch: each candidate's value is its own, so the search
+            # takes the same path, with a call only where it moves.
+            radii = [radius / 2.0**k for k in range(left)]
+            cands = [_around(u, r) for r in radii]
+            both = np.vstack(cands)
+            lo_all = lower_ends(S, center, r2, np.hstack([both, np.zeros((len(both), extra))]),
+                                G, h, A, b, P)
+            lo_all = np.where(np.isfinite(lo_all), lo_all, -np.inf)
+            rings = {r: (c, lo_all[i * len(c):(i + 1) * len(c)])
+                     for i, (r, c) in enumerate(zip(radii, cands, strict=True))}
+        cand, lo = rings[radius]
         j = int(np.argmax(lo))
         if lo[j] > value:
             u, value = cand[j], float(lo[j])
+            rings = {}
         else:
             radius /= 2.0
     return value

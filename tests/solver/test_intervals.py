@@ -184,3 +184,42 @@ def test_dual_bounds_leave_the_3d_range_as_solving_every_direction(sliding, near
         assert got == want
         checked += 1
     assert checked == 12
+
+
+def _nearest_one_ring_at_a_time(S, center, r2, u, value, G, h, P, rounds=4):
+    """The lower end's pattern search solving one ring per round (the definition)."""
+    radius = np.deg2rad(19.0)
+    for _ in range(rounds):
+        cand = intervals._around(u, radius)
+        lo = lower_ends(S, center, r2, cand, G, h, None, None, P)
+        lo = np.where(np.isfinite(lo), lo, -np.inf)
+        j = int(np.argmax(lo))
+        if lo[j] > value:
+            u, value = cand[j], float(lo[j])
+        else:
+            radius /= 2.0
+    return value
+
+
+def test_refinement_with_rings_solved_ahead_takes_the_same_path() -> None:
+    rng = np.random.default_rng(44)
+    moved = 0
+    for _ in range(25):
+        M = rng.normal(size=(3, 3))
+        S = M @ np.diag(10.0 ** rng.uniform(-3, 1, 3)) @ M.T + 1e-6 * np.eye(3)
+        P = np.linalg.inv(S)
+        center = rng.normal(size=3) * 20
+        n = center / np.linalg.norm(center)
+        t = rng.normal(size=3)
+        t -= (t @ n) * n  # the centre inside the cone |t·F| ≤ 0.3 n·F
+        t /= np.linalg.norm(t)
+        G = np.stack([t - 0.3 * n, -t - 0.3 * n])
+        h = np.zeros(2)
+        u = center / np.linalg.norm(center) + rng.normal(size=3) * 0.2
+        u /= np.linalg.norm(u)
+        start = float(lower_ends(S, center, 2.0, u[None], G, h, None, None, P)[0])
+        want = _nearest_one_ring_at_a_time(S, center, 2.0, u, start, G, h, P)
+        got = _nearest(S, center, 2.0, u, start, G, h, None, None, P, 0)
+        assert got == want
+        moved += want > start
+    assert moved >= 5  # the search moved on most sets: the path is exercised
