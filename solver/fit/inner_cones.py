@@ -40,6 +40,10 @@ class InnerCones:
                  sliding_rows: tuple) -> None:
         self.qp, self.tangents, self.friction = qp, tangents, friction
         self.Gs, self.hs, self.A, self.b = sliding_rows
+        self.prepared = False
+
+    def _prepare(self) -> None:
+        qp, tangents = self.qp, self.tangents
         K = len(tangents)
         self.T = block_rows(tangents)
         D = qp.D[None, :]
@@ -50,12 +54,17 @@ class InnerCones:
         self.bupper = np.concatenate([self.h, self.b]) if has_eq else self.h
         self.m_in = 2 * K + len(self.Gs)
         self.f = -qp.g_s
+        self.prepared = True
 
     def solve(self, U: np.ndarray) -> tuple[QPSolution, np.ndarray, np.ndarray]:
         friction = self.friction
-        if friction.mu is None:
+        if friction.mu is None or not self.prepared:
+            # The first solve (often the only one: a fit's later passes keep their
+            # pattern) takes the plain path; preparing pays from the second on.
             Gf, hf = friction.linear_rows(self.tangents, U)
             G, h = np.vstack([Gf, self.Gs]), np.concatenate([hf, self.hs])
+            if friction.mu is not None:
+                self._prepare()
             return self.qp.solve(G, h, self.A, self.b), G, h
         Ub = block_rows(U)
         Gf = np.vstack([self.T - friction.mu * Ub, -self.T - friction.mu * Ub])
