@@ -41,6 +41,7 @@ class InnerCones:
         self.qp, self.tangents, self.friction = qp, tangents, friction
         self.Gs, self.hs, self.A, self.b = sliding_rows
         self.prepared = False
+        self.solves = 0
 
     def _prepare(self) -> None:
         qp, tangents = self.qp, self.tangents
@@ -58,14 +59,15 @@ class InnerCones:
 
     def solve(self, U: np.ndarray) -> tuple[QPSolution, np.ndarray, np.ndarray]:
         friction = self.friction
-        if friction.mu is None or not self.prepared:
+        self.solves += 1
+        if friction.mu is None or self.solves == 1:
             # The first solve (often the only one: a fit's later passes keep their
             # pattern) takes the plain path; preparing pays from the second on.
             Gf, hf = friction.linear_rows(self.tangents, U)
             G, h = np.vstack([Gf, self.Gs]), np.concatenate([hf, self.hs])
-            if friction.mu is not None:
-                self._prepare()
             return self.qp.solve(G, h, self.A, self.b), G, h
+        if not self.prepared:
+            self._prepare()
         Ub = block_rows(U)
         Gf = np.vstack([self.T - friction.mu * Ub, -self.T - friction.mu * Ub])
         G = np.vstack([Gf, self.Gs])
