@@ -29,12 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rodforce.solver.uncertainty.intervals import (
-    checked_interval,
-    free_estimate,
-    magnitude_range,
-    profile_set,
-)
+from rodforce.solver.uncertainty.extremes import checked_interval
+from rodforce.solver.uncertainty.intervals import free_estimate, magnitude_range, profile_set
 
 
 def profiled_intervals(

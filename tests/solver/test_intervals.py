@@ -7,14 +7,13 @@ import numpy as np
 import pytest
 
 from rodforce.solver.uncertainty import intervals
+from rodforce.solver.uncertainty.extremes import interval, lower_ends
 from rodforce.solver.uncertainty.intervals import (
     COVER_COS,
     MAGNITUDE_DIRECTIONS,
     MODEL_ERROR_FRACTION,
     _nearest,
     hull,
-    interval,
-    lower_ends,
     magnitude_range,
     model_error_mN,
     with_model_error,
@@ -136,18 +135,6 @@ def test_two_passes_give_the_one_pass_range(scale) -> None:
         got = magnitude_range(S, center, r2, c_hat, G, h, P=np.linalg.inv(S), inside=center)
         assert got == want
 
-
-def test_lower_ends_are_the_intervals_lower_ends() -> None:
-    rng = np.random.default_rng(5)
-    for _ in range(20):
-        M = rng.normal(size=(3, 3))
-        S = M @ np.diag(10.0 ** rng.uniform(-3, 1, 3)) @ M.T + 1e-6 * np.eye(3)
-        center = rng.normal(size=3) * 10
-        G = rng.normal(size=(3, 3))
-        h = G @ center + rng.uniform(-1.0, 5.0, 3)  # some cuts through the centre's side
-        c = rng.normal(size=(16, 3))
-        lo, _ = interval(S, center, 2.0, c, G, h, each=True)
-        np.testing.assert_array_equal(lower_ends(S, center, 2.0, c, G, h), lo)
 
 
 @pytest.mark.parametrize("nearest", [intervals.NEAREST_FIRST, 1])

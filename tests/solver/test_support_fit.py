@@ -12,7 +12,7 @@ from rodforce.constraints.friction import FrictionCone, SlidingDirection
 from rodforce.solver.fit.inner_cones import InnerCones
 from rodforce.solver.fit.small_qp import ScaledQP
 from rodforce.solver.fit.support_fit import _solve_pattern, constrained_forces, normal_directions_2d
-from rodforce.solver.uncertainty.intervals import interval
+from rodforce.solver.uncertainty.extremes import interval
 
 
 def _random_problem(seed: int, K: int):
