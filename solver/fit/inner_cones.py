@@ -15,13 +15,10 @@ rows' assembly cost more than DAQP's solve.
 
 from __future__ import annotations
 
-from ctypes import c_int
-
-import daqp
 import numpy as np
 
 from rodforce.constraints.friction import FrictionCone, block_rows
-from rodforce.solver.fit.small_qp import QPSolution, ScaledQP, _objective
+from rodforce.solver.fit.small_qp import QPSolution, ScaledQP, daqp_rows
 
 
 class InnerCones:
@@ -40,7 +37,6 @@ class InnerCones:
                  sliding_rows: tuple) -> None:
         self.qp, self.tangents, self.friction = qp, tangents, friction
         self.Gs, self.hs, self.A, self.b = sliding_rows
-        self.prepared = False
         self.solves = 0
 
     def _prepare(self) -> None:
@@ -55,7 +51,6 @@ class InnerCones:
         self.bupper = np.concatenate([self.h, self.b]) if has_eq else self.h
         self.m_in = 2 * K + len(self.Gs)
         self.f = -qp.g_s
-        self.prepared = True
 
     def solve(self, U: np.ndarray) -> tuple[QPSolution, np.ndarray, np.ndarray]:
         friction = self.friction
@@ -66,7 +61,7 @@ class InnerCones:
             Gf, hf = friction.linear_rows(self.tangents, U)
             G, h = np.vstack([Gf, self.Gs]), np.concatenate([hf, self.hs])
             return self.qp.solve(G, h, self.A, self.b), G, h
-        if not self.prepared:
+        if self.solves == 2:
             self._prepare()
         Ub = block_rows(U)
         Gf = np.vstack([self.T - friction.mu * Ub, -self.T - friction.mu * Ub])
@@ -75,17 +70,11 @@ class InnerCones:
         parts = [Gf * qp.D[None, :], self.Gs_scaled]
         if self.A_scaled is not None:
             parts.append(self.A_scaled)
-        Atot = np.vstack(parts)
-        m = len(Atot)
-        sense = np.zeros(m, dtype=c_int)
-        sense[self.m_in:] = 5  # equality rows
         try:
-            y, _, exitflag, _ = daqp.solve(qp.Hs, self.f, Atot, self.bupper.copy(),
-                                           np.full(m, -1e30), sense, primal_start=None)
+            y = daqp_rows(qp.Hs, self.f, np.vstack(parts), self.bupper.copy(), self.m_in)
         except Exception:  # as ScaledQP.solve: a backend error means the next one
-            exitflag = 0
-        if exitflag > 0:
-            x = y * qp.D
-            if np.all(np.isfinite(x)):
-                return QPSolution(x, _objective(qp.H, qp.g, x), "optimal", "daqp"), G, self.h
-        return qp.solve(G, self.h, self.A, self.b, backends=("clarabel",)), G, self.h
+            y = None
+        sol = qp.unscaled(y, "daqp")
+        if sol is None:
+            sol = qp.solve(G, self.h, self.A, self.b, backends=("clarabel",))
+        return sol, G, self.h

@@ -14,13 +14,14 @@ from __future__ import annotations
 import numpy as np
 
 from rodforce.solver.jit import njit
+from rodforce.solver.model.rod_jit import einsum_dot3
 
 
 @njit()
 def _dot(u: np.ndarray, v: np.ndarray) -> float:
     """``einsum('d,d->')`` in numpy's order for d ≤ 3."""
     if u.shape[0] == 3:
-        return u[0] * v[0] + u[2] * v[2] + u[1] * v[1]
+        return einsum_dot3(u[0], u[1], u[2], v[0], v[1], v[2])
     acc = 0.0
     for c in range(u.shape[0]):
         acc += u[c] * v[c]

@@ -43,10 +43,18 @@ def _daqp(H: np.ndarray, f: np.ndarray, G: np.ndarray | None, h: np.ndarray | No
     else:
         Atot = G if mineq else A
         bupper = h if mineq else b
-    blower = np.full(mineq + meq, -1e30)
-    sense = np.zeros(mineq + meq, dtype=c_int)
-    sense[mineq:] = 5  # equality rows
-    x, _, exitflag, _ = daqp.solve(H, f, Atot, bupper, blower, sense, primal_start=None)
+    return daqp_rows(H, f, Atot, bupper, mineq)
+
+
+def daqp_rows(H: np.ndarray, f: np.ndarray, rows: np.ndarray, upper: np.ndarray,
+              n_ineq: int) -> np.ndarray | None:
+    """DAQP on ``rows x ≤ upper`` (the first ``n_ineq``) and ``rows x = upper`` (the
+    rest): the solution, or None when DAQP reports a failure."""
+    m = len(rows)
+    sense = np.zeros(m, dtype=c_int)
+    sense[n_ineq:] = 5  # equality rows
+    x, _, exitflag, _ = daqp.solve(H, f, rows, upper, np.full(m, -1e30), sense,
+                                   primal_start=None)
     return x if exitflag > 0 else None
 
 
@@ -97,10 +105,18 @@ class ScaledQP:
                     y = qpsolvers.solve_qp(P_, -self.g_s, G_, h, A_, b, solver=backend)
             except Exception:  # a backend error means: try the next one
                 y = None
-            x = None if y is None else y * D
-            if x is not None and np.all(np.isfinite(x)):
-                return QPSolution(x, _objective(H, g, x), "optimal", backend)
+            sol = self.unscaled(y, backend)
+            if sol is not None:
+                return sol
         return QPSolution(None, np.inf, "failed", backends[-1])
+
+    def unscaled(self, y: np.ndarray | None, backend: str) -> QPSolution | None:
+        """The solution of a scaled solve ``y`` (None: none), or None where it is not
+        finite."""
+        x = None if y is None else y * self.D
+        if x is None or not np.all(np.isfinite(x)):
+            return None
+        return QPSolution(x, _objective(self.H, self.g, x), "optimal", backend)
 
 
 def solve_small_qp(
@@ -113,7 +129,4 @@ def solve_small_qp(
     backends: tuple[str, ...] = ("daqp", "clarabel"),
 ) -> QPSolution:
     """Solve the QP (see :class:`ScaledQP`)."""
-    if (G is None or len(G) == 0) and (A is None or len(A) == 0):
-        x, *_ = np.linalg.lstsq(H, g, rcond=None)
-        return QPSolution(x, _objective(H, g, x), "optimal", "lstsq")
     return ScaledQP.of(H, g).solve(G, h, A, b, backends)

@@ -20,7 +20,7 @@ from rodforce.solver.jit import njit
 
 
 @njit()
-def _dot3(u0, u1, u2, v0, v1, v2):
+def einsum_dot3(u0, u1, u2, v0, v1, v2):
     """A 3-vector dot product as numpy's einsum adds it, (0 + 2) + 1: the same bits."""
     return u0 * v0 + u2 * v2 + u1 * v1
 
@@ -66,8 +66,8 @@ def design_nkd(s: np.ndarray, a: int, t: np.ndarray, p: np.ndarray, inv_ei: np.n
         for k in range(K):
             w = (1.0 if s[i] > sk[k] else 0.0) * inv_ei[i]
             if d == 3:
-                tb = _dot3(t[i, 0], t[i, 1], t[i, 2], pk[k, 0] - p[i, 0], pk[k, 1] - p[i, 1],
-                           pk[k, 2] - p[i, 2])
+                tb = einsum_dot3(t[i, 0], t[i, 1], t[i, 2], pk[k, 0] - p[i, 0],
+                                 pk[k, 1] - p[i, 1], pk[k, 2] - p[i, 2])
             else:
                 tb = 0.0
                 for c in range(d):
@@ -108,8 +108,9 @@ def position_jacobian_ndk(s: np.ndarray, a: int, t: np.ndarray, inv_ei: np.ndarr
     for i in range(n):
         for k in range(K):
             if d == 3:
-                tF = _dot3(t[i, 0], t[i, 1], t[i, 2], forces[k, 0], forces[k, 1], forces[k, 2])
-                tt = _dot3(t[i, 0], t[i, 1], t[i, 2], tk[k, 0], tk[k, 1], tk[k, 2])
+                tF = einsum_dot3(t[i, 0], t[i, 1], t[i, 2], forces[k, 0], forces[k, 1],
+                                 forces[k, 2])
+                tt = einsum_dot3(t[i, 0], t[i, 1], t[i, 2], tk[k, 0], tk[k, 1], tk[k, 2])
             else:
                 tF = 0.0
                 tt = 0.0

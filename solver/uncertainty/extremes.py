@@ -124,15 +124,19 @@ def interval(S, center, r2, c, G, h, A=None, b=None, P=None, each=False):
     return lo, hi
 
 
+def _rows(d, G, h, A, b):
+    """The cuts as arrays: G (g, d), h (g,), A (a, d), b (a,), empty where none."""
+    A = np.zeros((0, d)) if A is None else np.asarray(A, float).reshape(-1, d)
+    b = np.zeros(0) if b is None else np.asarray(b, float).reshape(-1)
+    return (np.asarray(G, float).reshape(-1, d), np.asarray(h, float).reshape(-1), A, b)
+
+
 def _prepared(S, center, c, G, h, A, b, P):
     """:func:`interval`'s arguments as arrays: c (C, d), the rows, P = S⁻¹ made
     symmetric, and the feasibility tolerance."""
     d = len(center)
     c = np.asarray(c, float).reshape(-1, d)
-    A = np.zeros((0, d)) if A is None else np.asarray(A, float).reshape(-1, d)
-    b = np.zeros(0) if b is None else np.asarray(b, float).reshape(-1)
-    G = np.asarray(G, float).reshape(-1, d)
-    h = np.asarray(h, float).reshape(-1)
+    G, h, A, b = _rows(d, G, h, A, b)
     tol = 1e-7 * (1 + np.abs(center).max())
     P = np.linalg.inv(S) if P is None else np.asarray(P, float)
     P = 0.5 * (P + P.T)
@@ -222,7 +226,7 @@ def checked_interval(S, center, r2, c, G, h, A=None, b=None, P=None):
 
 
 DUAL_SWEEPS = 2
-"""Coordinate sweeps of :func:`_dual_bounds` (on 3D frames two left the bound within 1e-12
+"""Coordinate sweeps of :func:`dual_bounds` (on 3D frames two left the bound within 1e-12
 of the cut maximum for all but a few directions)."""
 
 
@@ -239,11 +243,7 @@ def dual_bounds(P, center, r2, dirs, G, h, A, b) -> np.ndarray:
     and the least is returned, widened by its own rounding. Only which directions are
     solved depends on it.
     """
-    D = dirs.shape[1]
-    G = np.asarray(G, float).reshape(-1, D)
-    h = np.asarray(h, float).reshape(-1)
-    A = np.zeros((0, D)) if A is None else np.asarray(A, float).reshape(-1, D)
-    b = np.zeros(0) if b is None else np.asarray(b, float).reshape(-1)
+    G, h, A, b = _rows(dirs.shape[1], G, h, A, b)
     M = np.vstack([G, A])
     rhs = np.r_[h, b]
     ng = len(G)

@@ -39,6 +39,8 @@ from rodforce.solver.uncertainty.extremes import (
 )
 
 CHI2_1_95 = 3.841458820694124
+
+
 def _directions_2d(count: int) -> np.ndarray:
     a = 2 * np.pi * np.arange(count) / count
     return np.stack([np.cos(a), np.sin(a)], 1)
