@@ -108,23 +108,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(calibrate_pages)
     mount_static(app)
 
-    def _note_invalid(request: Request, err: ApiError) -> None:
-        """Count a 422 and keep its field names (not values) for the request's log line."""
-        svc.metrics.rejections.labels("invalid").inc()
-        request.scope.setdefault("rodforce", {})["error_fields"] = [
-            e["field"] for e in err.errors[:10]
-        ]
-
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
-        err = errors.invalid(errors.field_errors(exc.errors()))
-        _note_invalid(request, err)
-        return err.response(_rid(request))
+        return await _api_error(request, errors.invalid(errors.field_errors(exc.errors())))
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
-        if exc.status == 422:
-            _note_invalid(request, exc)
+        svc.note_invalid(request.scope.setdefault("rodforce", {}), exc)
         return exc.response(_rid(request))
 
     @app.exception_handler(StarletteHTTPException)

@@ -16,7 +16,9 @@ Order inside one request, and why:
 3b. admission: a POST that needs a solver slot while every slot is taken waits here for
    one (up to ``RODFORCE_ADMISSION_WAIT_MS``, :mod:`rodforce.app.admission`) and gets
    its 503 when none frees, before the app parses and validates the body;
-4. the app; an exception escaping it becomes a JSON 500 (never a traceback);
+4. the app; an exception escaping it becomes a JSON 500 (never a traceback). A JSON
+   ``POST /v1/estimate`` is answered by :mod:`rodforce.app.direct` instead, without
+   FastAPI's request path, whenever its body parses (the app answers the others);
 5. metrics by route template and one JSON log line.
 """
 
@@ -29,6 +31,7 @@ import time
 import uuid
 from urllib.parse import urlsplit
 
+from rodforce.app import direct
 from rodforce.app.errors import ApiError
 from rodforce.app.service import Service
 
@@ -107,10 +110,12 @@ class ServiceMiddleware:
         if (err := self._unauthorized(scope, headers)) is not None:
             await _reply(send, err, rid)
             return
+        body = None
         if scope.get("method") in ("POST", "PUT", "PATCH"):
-            receive = await self._read_body(receive, send, headers, rid)
-            if receive is None:
+            read = await self._read_body(receive, send, headers, rid)
+            if read is None:
                 return
+            body, receive = read
         what = SOLVE_PATHS.get(scope.get("path", ""))
         if what is None or scope.get("method") != "POST":
             await self.app(scope, receive, send)
@@ -124,6 +129,9 @@ class ServiceMiddleware:
             await _reply(send, self.svc.busy(what), rid)
             return
         try:
+            if what == "estimate" and direct.takes(headers, body):
+                if await direct.estimate(self.svc, body, scope, receive, send, ctx):
+                    return
             await self.app(scope, receive, send)
         finally:
             admission.wake_if_free(full)
@@ -198,7 +206,8 @@ class ServiceMiddleware:
             await send({"type": "websocket.close", "code": 1008})
 
     async def _read_body(self, receive, send, headers, rid):
-        """The whole body, replayed as one message; None if refused (reply sent)."""
+        """The whole body and a ``receive`` that replays it as one message; None if
+        refused (reply sent)."""
         cl = headers.get("content-length")
         if cl is not None:
             try:
@@ -235,7 +244,7 @@ class ServiceMiddleware:
                 return {"type": "http.request", "body": body, "more_body": False}
             return await receive()
 
-        return replay
+        return body, replay
 
     async def _too_large(self, send, rid):
         self.svc.metrics.rejections.labels("body_too_large").inc()

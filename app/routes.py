@@ -12,9 +12,9 @@ from fastapi import APIRouter, Body, Request, Response, Security
 from fastapi.responses import JSONResponse
 from fastapi.security import APIKeyHeader
 
-from rodforce.app import errors, isolate
+from rodforce.app import direct, errors, isolate
 from rodforce.app.errors import ApiError
-from rodforce.app.jsonio import FastJSONRoute, json_reply
+from rodforce.app.jsonio import FastJSONRoute
 from rodforce.app.schemas import (
     BatchRequest,
     BatchResponse,
@@ -74,20 +74,13 @@ ESTIMATE_BODY = {"requestBody": {
          summary="Contact forces of one frame")
 async def estimate(request: Request, body: Any = Body(...)) -> Response:  # noqa: B008
     """Where the instrument touches the wall and how hard, from one centerline."""
+    # A JSON body on a ready service is answered before it gets here (app.direct, with
+    # the same reply): this route answers the others.
     svc, ctx = _svc(request), _ctx(request)
     ctx.update(frames=1)
     svc.require_ready()
     out, queue_ms = await svc.solve_one(body)
-    ctx.update(queue_ms=round(queue_ms, 2), solve_ms=round(out.solve_ms, 2))
-    if out.nodes:
-        ctx.update(nodes=out.nodes)
-    if out.method:
-        ctx.update(method=out.method)
-    if out.error is not None:
-        raise out.error
-    # Already the validated EstimateResponse as JSON (app.render, written by the worker):
-    # sent as it is (response_model documents it).
-    return json_reply(out.content)
+    return direct.reply(ctx, out, queue_ms)  # response_model documents it
 
 
 @v1.post("/estimate/batch", response_model=BatchResponse, tags=["estimate"],

@@ -5,7 +5,8 @@ checked against the settings, and the solver is called on a worker (a worker pro
 :mod:`rodforce.app.worker`, or a thread of this one). Every failure of a frame becomes an
 :class:`app.errors.ApiError` with the field named.
 
-Where each solve runs, with ``worker_kind="processes"``: ``/v1/estimate``,
+Where each solve runs, with ``worker_kind="processes"``: ``/v1/estimate`` (its bytes, with
+:mod:`rodforce.app.direct`),
 ``/v1/estimate/batch`` and ``/v1/estimate/sequence`` in the worker processes
 (:meth:`Service.solve_one`, :meth:`Service.solve_batch`, :meth:`Service.solve_sequence`);
 a stream's frames (its tracker lives in this process for the stream's life), calibration
@@ -28,7 +29,7 @@ from dataclasses import dataclass
 from prometheus_client import Counter
 from pydantic import ValidationError
 
-from rodforce.app import errors
+from rodforce.app import errors, jsonio
 from rodforce.app.admission import Waiters
 from rodforce.app.errors import ApiError
 from rodforce.app.jsonio import reply_bytes
@@ -175,13 +176,16 @@ class Service:
             raise self.worker.error_from(reply.raised)
         return reply.value, queue_ms
 
-    async def solve_one(self, body) -> tuple[FrameOutcome, float]:
+    async def solve_one(self, body, raw: bool = False) -> tuple[FrameOutcome | None, float]:
         """``/v1/estimate``'s validation, solve and reply on a worker: ``(outcome,
-        queue_ms)`` (:meth:`estimate_body`)."""
+        queue_ms)`` (:meth:`estimate_body`). With ``raw`` the body is the request's bytes,
+        parsed there (:meth:`estimate_raw`); the outcome is None when they do not parse."""
         if not self.in_processes:
-            return await self.run("estimate", self.estimate_body, body)
-        value, queue_ms = await self.run_in_worker("estimate", self.worker.solve_body, body)
-        return self.worker.outcome_from(value), queue_ms
+            return await self.run("estimate", self.estimate_raw if raw else self.estimate_body,
+                                  body)
+        entry = self.worker.solve_raw if raw else self.worker.solve_body
+        value, queue_ms = await self.run_in_worker("estimate", entry, body)
+        return (None if value is None else self.worker.outcome_from(value)), queue_ms
 
     async def solve_batch(self, body: BatchRequest, request_id: str | None):
         """``/v1/estimate/batch``'s validation and solves: ``((items, nodes, solve_ms),
@@ -199,6 +203,14 @@ class Service:
                                         request_id)
 
     # ------------------------------------------------------------ metrics
+
+    def note_invalid(self, ctx: dict, err: ApiError) -> None:
+        """For a 422: count it, and keep its field names (not values) in the request's
+        log context ``ctx``."""
+        if err.status != 422:
+            return
+        self.metrics.rejections.labels("invalid").inc()
+        ctx["error_fields"] = [e["field"] for e in err.errors[:10]]
 
     def count_frame(self, kind: str, outcome: str, n: int = 1) -> None:
         """``rodforce_frames_total{kind, outcome}`` += n (a worker process tallies it)."""
@@ -267,6 +279,16 @@ class Service:
         if out.response is not None:
             out.content, out.response = reply_bytes(out.response), None
         return out
+
+    def estimate_raw(self, raw: bytes) -> FrameOutcome | None:
+        """:meth:`estimate_body` of the request's bytes, parsed here as the route parses
+        them (:func:`rodforce.app.jsonio.loads`); None when they do not parse, so that the
+        route, which words those errors, answers (:mod:`rodforce.app.direct`)."""
+        try:
+            body = jsonio.loads(raw)
+        except Exception:  # JSONDecodeError, UnicodeDecodeError, RecursionError, ValueError
+            return None
+        return self.estimate_body(body)
 
     def solve_frame(self, problem: Problem, warnings: list[str], prefix: str = "") -> FrameOutcome:
         """Solve one frame; never raises (the outcome carries the error)."""

@@ -3,11 +3,12 @@
 With ``RODFORCE_WORKER_KIND=processes`` (``rodforce serve``'s default) each solver worker
 is a process (:class:`rodforce.app.pool.SolverPool`). ``/v1/estimate``,
 ``/v1/estimate/batch`` and ``/v1/estimate/sequence`` send their solver work here: the
-entries :func:`solve_body`, :func:`solve_batch` and :func:`solve_sequence` run the
-service's own code (:class:`rodforce.app.service.Service`, built once per process from the
-main process's settings) and return a :class:`Reply` of plain data; a single frame's
-body is validated here and its reply written as JSON here. Everything else stays in the
-main process: HTTP, reading the JSON, admission, metrics, the logs of requests,
+entries :func:`solve_raw`, :func:`solve_body`, :func:`solve_batch` and
+:func:`solve_sequence` run the service's own code (:class:`rodforce.app.service.Service`,
+built once per process from the main process's settings) and return a :class:`Reply` of
+plain data; a single frame's body is parsed (the bytes as read, :mod:`rodforce.app.direct`)
+and validated here, and its reply written as JSON here. Everything else stays in the main
+process: HTTP, reading the other routes' JSON, admission, metrics, the logs of requests,
 readiness.
 
 What crosses the boundary must pickle:
@@ -199,6 +200,17 @@ def solve_body(body) -> Reply:
     here); the value is ``(response, error state, solve_ms, method, content, nodes)``
     (:func:`outcome_from` makes it the :class:`FrameOutcome`)."""
     return _call(lambda svc, b: outcome_state(svc.estimate_body(b)), body)
+
+
+def solve_raw(raw: bytes) -> Reply:
+    """``Service.estimate_raw`` here (``/v1/estimate``'s bytes, parsed here,
+    :mod:`rodforce.app.direct`); the value is as :func:`solve_body`'s, or None when the
+    bytes do not parse."""
+    def entry(svc: WorkerService, b: bytes) -> tuple | None:
+        out = svc.estimate_raw(b)
+        return None if out is None else outcome_state(out)
+
+    return _call(entry, raw)
 
 
 def solve_batch(body: BatchRequest, request_id: str | None) -> Reply:

@@ -20,6 +20,11 @@ Usage::
 
 ``--quick`` (40 frames per setting) finishes in about a minute; the default is 200.
 ``--quick --methods known --concurrency 1`` measures the HTTP overhead alone (seconds).
+
+``--baseline REV`` measures only the HTTP overhead of ``known`` (concurrency 1), on a
+server running git revision REV's code (a temporary worktree,
+:mod:`benchmarks.baseline`), then on this code, then on REV's again, on the same frames,
+and prints the three with this code's overhead ÷ the mean of the baseline's two.
 """
 
 from __future__ import annotations
@@ -66,16 +71,19 @@ class Server:
     """
 
     def __init__(self, workers: int | None = None, env: dict[str, str] | None = None,
-                 ready_timeout_s: float = 120.0):
+                 ready_timeout_s: float = 120.0, code: Path | None = None):
         self.workers = workers
         self.extra_env = env or {}
         self.ready_timeout_s = ready_timeout_s
+        # Where the server's rodforce comes from (its PYTHONPATH and working directory):
+        # this checkout, or another revision's package (benchmarks.baseline.checkout).
+        self.code = code or ROOT
 
     def __enter__(self) -> Server:
         self._logdir = tempfile.TemporaryDirectory(prefix="rodforce-bench-")
         self.log = Path(self._logdir.name) / "server.log"
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-               "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT), **self.extra_env}
+               "OMP_NUM_THREADS": "1", "PYTHONPATH": str(self.code), **self.extra_env}
         for _attempt in range(3):  # another process may take the free port first
             self.port = free_port()
             argv = [sys.executable, "-m", "rodforce.app.cli", "serve", "--host", HOST,
@@ -83,7 +91,7 @@ class Server:
             if self.workers:
                 argv += ["--workers", str(self.workers)]
             self._err = open(self.log, "wb")  # noqa: SIM115
-            self.proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+            self.proc = subprocess.Popen(argv, cwd=self.code, env=env, stdout=subprocess.DEVNULL,
                                          stderr=self._err)
             if self._wait_ready():
                 self.pid = self.proc.pid
@@ -329,6 +337,44 @@ def run_paired(server: Server, bodies: list[bytes], problems: list) -> tuple[dic
     return res, inproc
 
 
+def overhead_against(rev: str, bodies: list[bytes], problems: list,
+                     workers: int | None) -> int:
+    """``--baseline``: the HTTP overhead of ``known`` on REV's server, this code's, and
+    REV's again (the machine's speed drifts: the two baseline runs show by how much)."""
+    from benchmarks.baseline import checkout, revision
+
+    runs = []
+    with checkout(rev) as pkg:
+        for label, code in ((revision(rev), pkg), ("this code", None), (revision(rev), pkg)):
+            with Server(workers=workers, code=code) as srv:
+                request(srv.connect(), "POST", "/v1/estimate", bodies[0])
+                res, inproc = run_paired(srv, bodies, problems)
+            p50, i50 = percentiles(res["latency_ms"])[0], percentiles(inproc)[0]
+            runs.append((label, p50, i50, percentiles(res["paired_ms"])[0],
+                         res["cpu_ms_per_frame"], res["statuses"]))
+    print("# HTTP overhead of `known` against a baseline (benchmarks/latency.py --baseline)")
+    print()
+    print(f"{len(bodies)} simulated planar frames (two contacts, {NOISE_MM} mm noise, 532 "
+          "nodes), concurrency 1, each frame's in-process solve timed right after its "
+          "request; overhead = HTTP p50 minus in-process p50. Baseline, this code, "
+          "baseline again, one after another.")
+    print()
+    print("| server | HTTP p50 ms | in-process p50 ms | overhead p50 ms | median of the "
+          "frames' differences ms | main-process CPU ms a request | non-200 |")
+    print("|---|---|---|---|---|---|---|")
+    for label, p50, i50, paired, cpu, statuses in runs:
+        other = {k: v for k, v in statuses.items() if k != 200}
+        print(f"| {label} | {p50:.2f} | {i50:.2f} | {p50 - i50:.2f} | {paired:.2f} | "
+              f"{cpu:.2f} | {other or 0} |")
+    base = (runs[0][1] - runs[0][2] + runs[2][1] - runs[2][2]) / 2
+    now = runs[1][1] - runs[1][2]
+    verdict = "met" if now <= OVERHEAD_TARGET_MS else "not met"
+    print()
+    print(f"Overhead now {now:.2f} ms, baseline mean {base:.2f} ms: {now / base:.2f}× "
+          f"(target <= {OVERHEAD_TARGET_MS} ms: {verdict}).")
+    return 1 if any(set(r[5]) - {200} for r in runs) else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="40 frames per setting")
@@ -337,6 +383,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--concurrency", default="1,4")
     ap.add_argument("--methods", default=",".join(METHODS),
                     help="comma-separated, of " + ", ".join(METHODS))
+    ap.add_argument("--baseline", default=None, metavar="REV",
+                    help="only the HTTP overhead of known, against git revision REV's "
+                         "server in the same run")
     args = ap.parse_args(argv)
     n = args.frames or (40 if args.quick else 200)
     levels = [int(c) for c in args.concurrency.split(",")]
@@ -344,6 +393,10 @@ def main(argv: list[str] | None = None) -> int:
     if not methods or set(methods) - set(METHODS):
         ap.error(f"--methods: choose from {', '.join(METHODS)}")
     t_start = time.perf_counter()
+    if args.baseline:
+        known = frame_bodies(n)["known"]
+        return overhead_against(args.baseline, [json.dumps(b).encode() for b in known],
+                                solver_problems(known), args.workers)
     frames = frame_bodies(n)
     encoded = {m: [json.dumps(b).encode() for b in frames[m]] for m in methods}
     rows = []

@@ -7,6 +7,7 @@ mN or N·mm²; arclength ``s`` is measured from the distal tip.
 
 from __future__ import annotations
 
+import json
 import math
 import typing
 from dataclasses import dataclass, field, replace
@@ -335,20 +336,22 @@ def _number(value: float, scale: float | None = None) -> float:
 
 def _numbers(values: np.ndarray) -> list[float]:
     """:func:`_number` of every value of an array (flattened), without a scale: the same
-    floats, at a third of the cost (the fitted shape's 303 numbers, 0.64 → 0.2 ms).
+    floats, at a fraction of the cost (the fitted shape's 303 numbers).
 
-    ``round(v, n)`` is correctly rounded (the closest double to ``v`` rounded to ``n``
-    decimals), which is what formatting to :data:`SIGNIFICANT_DIGITS` digits and
-    parsing back gives once ``n`` counts those digits from ``v``'s leading one.
+    All the values are formatted by one ``%`` operation (the format :func:`_number` uses)
+    and read back by one ``json.loads``, which reads each number as ``float`` does; an
+    array with a non-finite value (which JSON cannot spell) goes one by one.
     """
     a = np.asarray(values, dtype=float).ravel()
-    # The rest (0, inf, nan, and beyond 1e300, where rounding up can overflow) one by one.
-    regular = (np.abs(a) < 1e300) & (a != 0.0)
-    decimals = np.zeros(a.shape, dtype=np.int64)
-    decimals[regular] = (SIGNIFICANT_DIGITS - 1
-                         - np.floor(np.log10(np.abs(a[regular]))).astype(np.int64))
-    return [round(v, n) if r else _number(v)
-            for v, n, r in zip(a.tolist(), decimals.tolist(), regular.tolist(), strict=True)]
+    vals = a.tolist()
+    if not np.isfinite(a).all():
+        return [_number(v) for v in vals]
+    # parse_int: "100000" (1e5 to 10 digits) is read as the float it is.
+    text = ",".join([_NUMBER_FORMAT] * len(vals)) % tuple(vals)
+    return json.loads(f"[{text}]", parse_int=float)
+
+
+_NUMBER_FORMAT = f"%.{SIGNIFICANT_DIGITS}g"  # as _number's f"{v:.{SIGNIFICANT_DIGITS}g}"
 
 
 @dataclass

@@ -174,6 +174,16 @@ def test_a_request_error_raised_in_a_worker_process_is_the_same_422(procs, clien
     assert a.json()["errors"] == b.json()["errors"]
 
 
+@pytest.mark.parametrize("body", [b'{"centerline": ', b"[1, 2]", b'{"centerline": {}}'])
+def test_a_body_the_worker_process_refuses_gets_the_same_422(procs, client, body):
+    """Parsed in the worker process (app.direct); a body that does not parse there is
+    answered by the route in this process."""
+    headers = {"Content-Type": "application/json", "X-Request-ID": "same"}
+    a, b = (c.post("/v1/estimate", content=body, headers=headers) for c in (procs.client, client))
+    assert a.status_code == b.status_code == 422
+    assert a.content == b.content
+
+
 def test_metrics_are_counted_in_the_main_process(procs, known):
     c = procs.client
     names = ('rodforce_frames_total{kind="estimate",outcome="ok"}',

@@ -25,10 +25,13 @@ def test_the_array_rounding_is_the_one_number_rounding_bit_for_bit():
     halfway = np.round(rng.uniform(1, 10, size=2000), 9) + 5e-10
     special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 5e-324, -1.7976931348623157e308])
     values = np.concatenate([a, near, -near, halfway, special])
-    got = _numbers(values)
-    bad = [(v, g, _number(v)) for v, g in zip(values.tolist(), got, strict=True)
-           if not _same(g, _number(v))]
-    assert not bad, bad[:5]
+    # All finite (one format and one parse), and with the non-finite (one by one).
+    for some in (values[np.isfinite(values)], values):
+        got = _numbers(some)
+        bad = [(v, g, _number(v)) for v, g in zip(some.tolist(), got, strict=True)
+               if not _same(g, _number(v))]
+        assert not bad, bad[:5]
+        assert all(type(g) is float for g in got)
 
 
 def test_an_array_of_any_shape_is_flattened_in_order():
