@@ -16,7 +16,8 @@ of Python (the GIL: two solver threads did 84 ``known`` frames/s where two proce
 272), so the hot paths go to processes and the rest stays on threads, against the same
 slots.
 
-Each seat's process is its own ``ProcessPoolExecutor(max_workers=1)`` started by
+Each seat's process is its own :class:`~rodforce.app.pipe_executor.PipeExecutor` (one
+process behind a pipe; a third of ``ProcessPoolExecutor``'s cost a job) started by
 ``spawn`` (``fork`` would copy a process that has threads: the event loop's, uvicorn's,
 the warm-up's), so a process that dies breaks only its own executor. The pool dispatches
 itself: a job waits in the pool's queue, not in a busy process's, and goes to the first
@@ -39,7 +40,6 @@ state.
 from __future__ import annotations
 
 import asyncio
-import gc
 import logging
 import multiprocessing
 import os
@@ -49,12 +49,14 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import Future, InvalidStateError, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, InvalidStateError, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from multiprocessing import spawn as _spawn
 from pathlib import Path
 from typing import Any, TypeVar
+
+from rodforce.app.pipe_executor import PipeExecutor
 
 T = TypeVar("T")
 
@@ -121,7 +123,8 @@ class ProcessSpec:
     warm_args : tuple
         Its (picklable) arguments.
     initializer, initargs
-        ``ProcessPoolExecutor``'s: run first in every process.
+        Run first in every process, as ``initializer(*initargs)`` (they must unpickle
+        without rodforce: :class:`~rodforce.app.pipe_executor.PipeExecutor`).
     context : str
         The multiprocessing start method.
     """
@@ -153,9 +156,8 @@ class _Process:
     """One worker process: a single-process executor, warm or not yet."""
 
     def __init__(self, spec: ProcessSpec) -> None:
-        self.executor = ProcessPoolExecutor(
-            max_workers=1, mp_context=multiprocessing.get_context(spec.context),
-            initializer=spec.initializer, initargs=spec.initargs)
+        self.executor = PipeExecutor(multiprocessing.get_context(spec.context),
+                                     spec.initializer, spec.initargs)
         self.ready = False
         self.info: dict = {}
 
@@ -567,11 +569,10 @@ class SolverPool:
                     os.kill(pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
-        # Wait (a little) for the executors to wind down and let their queues go: their
-        # semaphores are released when collected, and uvicorn ends a server stopped by a
-        # signal by raising it again, which skips the exit handlers; the semaphores would
-        # be left to multiprocessing's resource tracker, which says so in plain text on
-        # stderr ("leaked semaphore objects"). A process still warming up may outlast it.
+        # Wait (a little) for the processes to end: uvicorn ends a server stopped by a
+        # signal by raising it again, which skips the exit handlers that would otherwise
+        # stop them. A process still warming up may outlast it (it ends with the service,
+        # app.worker's watch on its parent).
         if procs:
             stopper = threading.Thread(target=_stop_executors, args=(procs,), daemon=True,
                                        name="rodforce-pool-stop")
@@ -579,5 +580,3 @@ class SolverPool:
             stopper.join(STOP_WAIT_S)
             for seat in self._seats:
                 seat.proc = None
-            del procs
-            gc.collect()

@@ -485,9 +485,10 @@ def flat(samples: list[int]) -> tuple[bool, str]:
 
 def main_breakdown(bodies, mix: str, n: int = 40) -> dict[str, float]:
     """What the main process does per frame of ``mix`` besides HTTP, timed here on the
-    same bodies (ms each): reading the JSON, pickling the body to a worker and the
-    worker's reply (its JSON) back; and, to take it out of the app's time, validating the
-    request, which the worker does."""
+    same bodies (ms each): pickling the body's bytes to a worker (``/v1/estimate`` hands
+    them over unread, app.direct) and the worker's reply (its JSON) back; and, to take
+    them out of the app's time, reading the JSON and validating the request, which the
+    worker does."""
     import logging
 
     from rodforce.app import worker
@@ -511,7 +512,7 @@ def main_breakdown(bodies, mix: str, n: int = 40) -> dict[str, float]:
 
     objs, t_parse = each(loads, raws)
     _, t_validate = each(EstimateRequest.model_validate, objs)
-    _, t_send = each(lambda b: pickle.loads(pickle.dumps((worker.solve_body, b))), objs)
+    _, t_send = each(lambda b: pickle.loads(pickle.dumps((worker.solve_raw, b))), raws)
     outs = [svc.estimate_body(b) for b in objs[:8]]
     replies = [worker.Reply(value=worker.outcome_state(o), frames=[("estimate", "ok", 1)],
                             solves=[("estimate", o.method, o.solve_ms / 1e3)]) for o in outs]
@@ -595,16 +596,17 @@ def compare(counts: list[int], mixes: list[str], frames: int, timeout: float,
     for mix in mixes:
         parts = main_breakdown(bodies, mix)
         # The app's time on a frame the worker refuses (MAX_NODES, after validating it),
-        # without the validation: the worker's part since /v1/estimate validates there.
-        app = asgi_ms(bodies[mix][0], 422, {"workers": 1, "max_nodes": 100}) - parts["validate"]
+        # without reading and validating it: the worker's part (app.direct).
+        app = (asgi_ms(bodies[mix][0], 422, {"workers": 1, "max_nodes": 100})
+               - parts["read JSON"] - parts["validate"])
         measured = totals[("processes", top), mix]
         cpu = measured.cpu_main / max(measured.ok, 1) * 1e3
         known = app + parts["body to worker (pickle)"] + parts["reply back (pickle)"] + hand
         print(f"- `{mix}`: {cpu:.2f} measured. The app around the solve {app:.2f} (ASGI: "
-              f"routing, the middleware's request log and metrics, reading the JSON "
-              f"{parts['read JSON']:.2f}; timed on a frame refused by MAX_NODES, less "
-              f"validating it, {parts['validate']:.2f}, which the worker does); pickling the "
-              f"body {parts['body to worker (pickle)']:.2f} and the worker's reply "
+              f"the middleware's request log and metrics; timed on a frame refused by "
+              f"MAX_NODES, less reading the JSON, {parts['read JSON']:.2f}, and validating "
+              f"it, {parts['validate']:.2f}, which the worker does); pickling the "
+              f"body's bytes {parts['body to worker (pickle)']:.2f} and the worker's reply "
               f"{parts['reply back (pickle)']:.2f}; handing a job to a worker process and "
               f"back {hand:.2f} (a trivial job). "
               f"Sum {known:.2f}; the rest, {cpu - known:.2f}, is uvicorn (parsing, the "
@@ -691,8 +693,8 @@ def _info() -> dict:
 
 def handover_ms(jobs: int = 1000) -> float:
     """This process's CPU (ms) per trivial job handed to a worker process and back
-    through the service's pool, 4 in flight: pickling, the executor's threads, the pipe,
-    the wake-up of the event loop."""
+    through the service's pool, 4 in flight: pickling, the pipe, the reader thread, the
+    wake-up of the event loop."""
     import asyncio
 
     from rodforce.app.pool import ProcessSpec, SolverPool
