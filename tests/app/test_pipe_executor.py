@@ -84,3 +84,14 @@ def test_shutdown_ends_the_process_and_refuses_work():
         os.kill(pid, 0)
     with pytest.raises(RuntimeError, match="after shutdown"):
         e.submit(os.getpid)
+
+
+def test_a_job_that_exits_ends_the_process_not_the_caller(ex):
+    """``SystemExit`` in a job is not sent back (raised here, on the event loop, it would
+    stop the server): the process ends, and the pool reports the job's worker lost."""
+    import sys
+
+    with pytest.raises(BrokenProcessPool):
+        ex.submit(sys.exit, 3).result(60)
+    ex._proc.join(10)
+    assert ex._proc.exitcode == 3
