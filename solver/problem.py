@@ -334,6 +334,9 @@ def _number(value: float, scale: float | None = None) -> float:
     return float(f"{v:.{SIGNIFICANT_DIGITS}g}")
 
 
+_NUMBER_FORMAT = f"%.{SIGNIFICANT_DIGITS}g"  # as _number's f"{v:.{SIGNIFICANT_DIGITS}g}"
+
+
 def _numbers(values: np.ndarray) -> list[float]:
     """:func:`_number` of every value of an array (flattened), without a scale: the same
     floats, at a fraction of the cost (the fitted shape's 303 numbers).
@@ -349,9 +352,6 @@ def _numbers(values: np.ndarray) -> list[float]:
     # parse_int: "100000" (1e5 to 10 digits) is read as the float it is.
     text = ",".join([_NUMBER_FORMAT] * len(vals)) % tuple(vals)
     return json.loads(f"[{text}]", parse_int=float)
-
-
-_NUMBER_FORMAT = f"%.{SIGNIFICANT_DIGITS}g"  # as _number's f"{v:.{SIGNIFICANT_DIGITS}g}"
 
 
 @dataclass

@@ -61,6 +61,12 @@ COVER_COS = {2: float(np.cos(np.deg2rad(2.5))), 3: float(np.cos(np.deg2rad(9.5))
 2.5° for 72 even ones; 8.9° measured for the 300-point lattice (200 000 random vectors),
 taken as 9.5° (tests/solver/test_intervals.py checks the covering)."""
 
+PRUNE_FROM = 48
+"""More directions than this left by ``upper`` take the dual bounds (2D keeps a few)."""
+NEAREST_FIRST = 24
+"""Directions nearest the estimate solved before the dual bounds (the top was among them
+on every 3D frame of ``benchmarks/speed.py`` looked at)."""
+
 
 def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0, *,
                     inside, also=None):
@@ -154,11 +160,6 @@ def magnitude_range(S, center, r2, c_hat, G, h, A=None, b=None, P=None, extra=0,
     return ends if also is None else (*ends, others)
 
 
-PRUNE_FROM = 48
-"""More directions than this left by ``upper`` take the dual bounds (2D keeps a few)."""
-NEAREST_FIRST = 24
-"""Directions nearest the estimate solved before the dual bounds (the top was among them
-on every 3D frame of ``benchmarks/speed.py`` looked at)."""
 def _with_ellipsoid_ends(lo, hi, c, center, half_c):
     """Each direction's (C, ·) ends ``lo``, ``hi`` from :func:`interval`, the
     ellipsoid's own extremes (half-extents ``half_c``) where either end's closed form
